@@ -1,0 +1,111 @@
+"""``devigrasp perf``: micro-benchmarks of the hot paths, reported as medians.
+
+Each suite is a function returning ``{name: median}``; names carry their unit as a suffix
+(``_ms``, ``_us``). Suites live next to the code they time and register here by import path,
+so a missing optional part (say, a package not built yet) is reported rather than fatal.
+
+- ``sim``: ``sim.physics_step_ms`` (one 10 ms control tick = 5 × 2 ms substeps, robot standing
+  under zero torque on flat ground), ``sim.camera_frame_ms`` (one 96×54 forward or wrist
+  frame with mask and depth), ``sim.world_reset_ms`` (``World.reset`` of a new seed),
+  ``sim.world_build_ms`` (a new ``World``, robot loaded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SUITES = {
+    "sim": "devigrasp.perf:sim_benchmarks",
+    "perception": "perception.bench:run_benchmarks",
+    "controller": "devigrasp.perf_controller:run_benchmarks",
+    "bench": "devigrasp.bench.perf:run_benchmarks",
+}
+
+
+def _median_ms(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
+    from .world import World, WorldConfig
+
+    t0 = time.perf_counter()
+    world = World(WorldConfig())
+    build_ms = (time.perf_counter() - t0) * 1e3
+    try:
+        world.reset(0)
+        seeds = iter(range(1, 10_000))
+        out = {"sim.world_build_ms": build_ms}
+        out["sim.world_reset_ms"] = _median_ms(lambda: world.reset(next(seeds)), max(5, repeats // 5))
+        world.reset(0)
+        out["sim.physics_step_ms"] = _median_ms(world.step, repeats)
+        world.reset(0)
+        out["sim.camera_frame_ms"] = _median_ms(lambda: world.render_view("forward"), repeats)
+        out["sim.wrist_frame_ms"] = _median_ms(lambda: world.render_view("wrist"), repeats)
+        return out
+    finally:
+        world.close()
+
+
+def _load_suite(path: str):
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def run_perf(only: list[str] | None = None, repeats: int = 50, quiet: bool = False) -> dict:
+    """Run the selected suites; a suite whose module is missing is listed under ``skipped``."""
+    names = only or list(SUITES)
+    unknown = sorted(set(names) - set(SUITES))
+    if unknown:
+        raise ValueError(f"unknown perf suites {unknown}; valid: {', '.join(SUITES)}")
+    results: dict[str, float] = {}
+    skipped: dict[str, str] = {}
+    for name in names:
+        try:
+            fn = _load_suite(SUITES[name])
+        except (ImportError, AttributeError) as exc:
+            skipped[name] = f"not available: {exc}"
+            continue
+        if not quiet:
+            print(f"[perf] {name} …", file=sys.stderr, flush=True)
+        results.update(fn(repeats=repeats) if "repeats" in fn.__code__.co_varnames else fn())
+    return {
+        "results": results,
+        "skipped": skipped,
+        "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                    "processor": platform.processor()},
+        "statistic": "median",
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    parser.add_argument("--only", type=lambda s: s.split(","), help=f"comma-separated suites ({', '.join(SUITES)})")
+    parser.add_argument("--repeats", type=int, default=50, help="timed repetitions per entry (default 50)")
+
+
+def main(args: argparse.Namespace) -> int:
+    report = run_perf(args.only, repeats=args.repeats)
+    width = max((len(k) for k in report["results"]), default=10)
+    for key, value in report["results"].items():
+        print(f"{key:<{width}}  {value:10.4f}")
+    for key, why in report["skipped"].items():
+        print(f"{key:<{width}}  skipped ({why})")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.json}")
+    return 0

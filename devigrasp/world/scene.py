@@ -1,0 +1,342 @@
+"""``World``: one PyBullet client holding terrain, table, target object and the B1 + Z1.
+
+Timing (DESIGN §3, ROBOT-NOTES): one ``World.step()`` advances ``control_dt`` = 0.01 s, one
+tick of the 100 Hz whole-body controller, as ``substeps`` = 5 internal PyBullet steps of
+2 ms with 20 solver iterations; torques passed to ``step`` are held over the substeps.
+
+Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
+
+- the table (0.6 × 1.0 m top, a static box from the ground) stands with its centre
+  ``table_distance`` (1.5 m) ahead of the robot's start on flat and rough ground, and on
+  slope and stairs ``table_landing_clearance`` beyond the start of the landing; its top is
+  ``table_base_height + U[0, table_raise]`` above the ground it stands on (VBC: a 0.25 m
+  box raised by U[0, 0.5] m);
+- the object rests on the top at x ± 0.15, y ± 0.1 from its centre, yaw U[-π, π];
+- the robot starts at x = 0, y ± 0.2 m, yaw ± 0.16 rad, in the stand pose with the arm home.
+
+``reset`` rebuilds only what changed: the robot is loaded once and re-posed; the terrain is
+rebuilt only for ``rough`` (new heights per seed) or a new config; the table and object are
+replaced.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from ..robot import RobotDescription, load_robot_description
+from . import cameras as cams
+from .terrain import Terrain, TerrainConfig, terrain_config
+
+
+class WorldError(RuntimeError):
+    """The world could not be built as configured."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """What the world is made of; lengths in metres, times in seconds."""
+
+    terrain: str | TerrainConfig = "flat"
+    object: str = "mug_0"
+    """A library object name or a path to a user ``.urdf`` / ``.obj`` / ``.stl``."""
+    control_dt: float = 0.01
+    substeps: int = 5
+    solver_iterations: int = 20
+    table_size: tuple[float, float] = (0.6, 1.0)
+    """Table top (depth along x, width along y)."""
+    table_base_height: float = 0.25
+    table_raise: float = 0.5
+    table_distance: float = 1.5
+    table_landing_clearance: float = 1.3
+    object_xy_range: tuple[float, float] = (0.15, 0.10)
+    start_lateral: float = 0.2
+    start_yaw: float = 0.16
+    start_clearance: float = 0.01
+    """The robot is spawned this much above its standing height."""
+    camera_width: int = 96
+    camera_height: int = 54
+
+    def __post_init__(self):
+        if not isinstance(self.terrain, TerrainConfig):
+            object.__setattr__(self, "terrain", terrain_config(self.terrain))
+        if self.control_dt <= 0 or self.substeps < 1 or self.solver_iterations < 1:
+            raise WorldError(
+                f"need control_dt > 0, substeps >= 1, solver_iterations >= 1; got "
+                f"{self.control_dt}, {self.substeps}, {self.solver_iterations}"
+            )
+        if self.table_base_height <= 0 or self.table_raise < 0:
+            raise WorldError("table_base_height must be > 0 and table_raise >= 0")
+
+    @property
+    def physics_dt(self) -> float:
+        return self.control_dt / self.substeps
+
+
+@dataclass
+class EpisodeLayout:
+    """What ``reset(seed)`` drew (everything needed to rebuild the same scene)."""
+
+    seed: int
+    table_center: tuple[float, float, float]
+    """Centre of the table top surface [m]."""
+    table_height: float
+    """Top height above the ground under the table [m]."""
+    object_position: tuple[float, float, float]
+    """Object frame origin (bottom centre) in the world [m]."""
+    object_yaw: float
+    robot_position: tuple[float, float, float]
+    robot_yaw: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class _Handles:
+    joint_index: dict[str, int] = field(default_factory=dict)
+    link_index: dict[str, int] = field(default_factory=dict)
+
+
+class World:
+    """A DeViGrasp scene owning its PyBullet client (DIRECT by default, ``gui=True`` for a window)."""
+
+    def __init__(self, config: WorldConfig | None = None, gui: bool = False,
+                 robot: RobotDescription | None = None):
+        self.config = config or WorldConfig()
+        self.robot = robot or load_robot_description()
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self.client < 0:
+            raise WorldError("could not connect to PyBullet (a GUI needs a display)")
+        self._gui = gui
+        c = self.client
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=self.config.control_dt, numSubSteps=self.config.substeps,
+            numSolverIterations=self.config.solver_iterations, physicsClientId=c,
+        )
+        self.plane_id = self._make_plane()
+        self.robot_id = pb.loadURDF(
+            str(self.robot.urdf_path), [0, 0, 1.0], flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
+        )
+        self._handles = _Handles()
+        for i in range(pb.getNumJoints(self.robot_id, physicsClientId=c)):
+            info = pb.getJointInfo(self.robot_id, i, physicsClientId=c)
+            self._handles.joint_index[info[1].decode()] = i
+            self._handles.link_index[info[12].decode()] = i
+            pb.changeDynamics(self.robot_id, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
+                              physicsClientId=c)
+            if info[2] == pb.JOINT_REVOLUTE:  # disable the default velocity motors: torque control
+                pb.setJointMotorControl2(self.robot_id, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
+        for foot in self.robot.foot_frames:
+            pb.changeDynamics(self.robot_id, self.link_index(foot), lateralFriction=0.8, physicsClientId=c)
+        for link in ("gripperStator", "gripperMover"):
+            pb.changeDynamics(self.robot_id, self.link_index(link), lateralFriction=1.2,
+                              spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+        self.actuated = [self.joint_index(n) for n in self.robot.actuated_joints]
+        self.terrain: Terrain | None = None
+        self.table_id: int | None = None
+        self.object = None  # objects.LoadedObject
+        self.layout: EpisodeLayout | None = None
+        self.time = 0.0
+        self._object_spec = None
+
+    # -- handles ----------------------------------------------------------------------------
+    def joint_index(self, name: str) -> int:
+        try:
+            return self._handles.joint_index[name]
+        except KeyError:
+            raise KeyError(f"unknown joint {name!r}; valid: {sorted(self._handles.joint_index)}") from None
+
+    def link_index(self, name: str) -> int:
+        if name in ("base", "root"):
+            return -1
+        try:
+            return self._handles.link_index[name]
+        except KeyError:
+            raise KeyError(f"unknown link {name!r}; valid: {sorted(self._handles.link_index)}") from None
+
+    def _make_plane(self) -> int:
+        c = self.client
+        col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[8, 8, 0.001], rgbaColor=[0.82, 0.82, 0.78, 1],
+                                   physicsClientId=c)
+        body = pb.createMultiBody(0, col, vis, basePosition=[0, 0, 0], physicsClientId=c)
+        pb.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=c)
+        return body
+
+    # -- episode ----------------------------------------------------------------------------
+    def reset(self, seed: int, object_name: str | None = None) -> EpisodeLayout:
+        """Draw and build episode ``seed``'s scene; returns what was drawn."""
+        from .objects import load_object, remove_object, resolve_object
+
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise WorldError(f"seed must be a non-negative integer, got {seed!r}")
+        cfg = self.config
+        ss = np.random.SeedSequence(int(seed))
+        terrain_rng, layout_rng = (np.random.default_rng(s) for s in ss.spawn(2))
+        c = self.client
+
+        if self.terrain is None or cfg.terrain.kind == "rough" or self.terrain.config != cfg.terrain:
+            if self.terrain is not None:
+                self.terrain.remove()
+            self.terrain = Terrain(cfg.terrain, c, rng=terrain_rng)
+            # The ground plane sits under a rough height field, else at z = 0.
+            plane_z = -cfg.terrain.rough_amplitude - 0.01 if cfg.terrain.kind == "rough" else 0.0
+            pb.resetBasePositionAndOrientation(self.plane_id, [0, 0, plane_z], [0, 0, 0, 1], physicsClientId=c)
+
+        # Table
+        tcfg = cfg.terrain
+        if tcfg.kind in ("slope", "stairs"):
+            table_x = tcfg.feature_end_x + cfg.table_landing_clearance
+        else:
+            table_x = cfg.table_distance
+        ground = float(self.terrain.height(table_x, 0.0)) if tcfg.kind != "rough" else 0.0
+        table_h = cfg.table_base_height + float(layout_rng.uniform(0.0, cfg.table_raise))
+        if self.table_id is not None:
+            pb.removeBody(self.table_id, physicsClientId=c)
+        depth, width = cfg.table_size
+        bottom = ground - (cfg.terrain.rough_amplitude if tcfg.kind == "rough" else 0.0)
+        half = [depth / 2, width / 2, (ground + table_h - bottom) / 2]
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.55, 0.38, 0.24, 1],
+                                   physicsClientId=c)
+        self.table_id = pb.createMultiBody(0, col, vis, basePosition=[table_x, 0, bottom + half[2]],
+                                           physicsClientId=c)
+        pb.changeDynamics(self.table_id, -1, lateralFriction=1.0, physicsClientId=c)
+        top_z = ground + table_h
+
+        # Object
+        spec = resolve_object(object_name or cfg.object)
+        if self.object is not None:
+            remove_object(c, self.object)
+        ox = table_x + float(layout_rng.uniform(-cfg.object_xy_range[0], cfg.object_xy_range[0]))
+        oy = float(layout_rng.uniform(-cfg.object_xy_range[1], cfg.object_xy_range[1]))
+        oyaw = float(layout_rng.uniform(-math.pi, math.pi))
+        self.object = load_object(c, spec, (ox, oy, top_z), oyaw)
+        self._object_spec = spec
+
+        # Robot
+        ry = float(layout_rng.uniform(-cfg.start_lateral, cfg.start_lateral))
+        ryaw = float(layout_rng.uniform(-cfg.start_yaw, cfg.start_yaw))
+        rz = self._standing_height(0.0, ry, ryaw) + cfg.start_clearance
+        self.reset_robot((0.0, ry, rz), ryaw)
+
+        self.time = 0.0
+        self.layout = EpisodeLayout(
+            seed=int(seed), table_center=(table_x, 0.0, top_z), table_height=table_h,
+            object_position=(ox, oy, top_z), object_yaw=oyaw, robot_position=(0.0, ry, rz), robot_yaw=ryaw,
+        )
+        return self.layout
+
+    def _standing_height(self, x: float, y: float, yaw: float) -> float:
+        """Trunk z that puts the stand pose's feet on the highest terrain under them."""
+        hips = np.array([[0.3455, -0.2], [0.3455, 0.2], [-0.3455, -0.2], [-0.3455, 0.2]])
+        c, s = math.cos(yaw), math.sin(yaw)
+        xs = x + c * hips[:, 0] - s * hips[:, 1]
+        ys = y + s * hips[:, 0] + c * hips[:, 1]
+        return self.robot.stand_height + float(np.max(self.terrain.height(xs, ys)))
+
+    def reset_robot(self, position, yaw: float) -> None:
+        """Place the robot in the stand pose with the arm home, at rest."""
+        c = self.client
+        quat = pb.getQuaternionFromEuler([0, 0, yaw])
+        pb.resetBasePositionAndOrientation(self.robot_id, position, quat, physicsClientId=c)
+        pb.resetBaseVelocity(self.robot_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        pose = {**self.robot.stand_leg_pose, **self.robot.arm_home, self.robot.gripper_joint: 0.0}
+        for name, q in pose.items():
+            pb.resetJointState(self.robot_id, self.joint_index(name), q, 0.0, physicsClientId=c)
+
+    # -- stepping ---------------------------------------------------------------------------
+    def step(self, torques: np.ndarray | None = None) -> None:
+        """Advance one control tick (``control_dt``) holding ``torques`` (actuated-joint order)."""
+        c = self.client
+        if torques is not None:
+            pb.setJointMotorControlArray(self.robot_id, self.actuated, pb.TORQUE_CONTROL,
+                                         forces=np.asarray(torques, float).tolist(), physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        self.time += self.config.control_dt
+
+    # -- observation ------------------------------------------------------------------------
+    def link_pose(self, link: str) -> np.ndarray:
+        """4×4 world pose of a robot link frame (URDF link frame, not its COM)."""
+        c = self.client
+        if link in ("base", "trunk"):
+            pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=c)
+        else:
+            st = pb.getLinkState(self.robot_id, self.link_index(link), computeForwardKinematics=True,
+                                 physicsClientId=c)
+            pos, quat = st[4], st[5]
+        T = np.eye(4)
+        T[:3, :3] = cams.matrix_from_quaternion(quat)
+        T[:3, 3] = pos
+        return T
+
+    def camera_pose(self, name: str) -> np.ndarray:
+        mount = self.robot.camera(name)
+        return self.link_pose(mount.link) @ mount.T_link_camera()
+
+    def _mount(self, name: str):
+        mount = self.robot.camera(name)
+        cfg = self.config
+        if (mount.width, mount.height) != (cfg.camera_width, cfg.camera_height):
+            from dataclasses import replace
+
+            mount = replace(mount, width=cfg.camera_width, height=cfg.camera_height)
+        return mount
+
+    def render_view(self, name: str, rgb: bool = False) -> cams.CameraImage:
+        """Render the ``forward`` or ``wrist`` camera; the mask marks the target object."""
+        target = self.object.body_id if self.object is not None else None
+        return cams.render(self.client, self._mount(name), self.camera_pose(name), target, self.time, rgb=rgb)
+
+    def render_overview(self, width: int = 640, height: int = 360, eye=None, target=None) -> np.ndarray:
+        """A third-person RGB picture of robot and table."""
+        base = np.array(pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self.client)[0])
+        table = np.array(self.layout.table_center) if self.layout else base + [1.5, 0, 0]
+        mid = 0.5 * (base + table)
+        if target is None:
+            target = [mid[0], mid[1], 0.5 * (base[2] + table[2]) - 0.1]
+        if eye is None:
+            eye = [mid[0] - 0.6, mid[1] - 2.6, max(base[2], table[2]) + 1.2]
+        return cams.render_overview(self.client, eye, target, width, height)
+
+    def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position of the object frame origin (bottom centre) and its (x, y, z, w) quaternion."""
+        from .objects import pose_of
+
+        return pose_of(self.client, self.object)
+
+    def close(self) -> None:
+        if self.client is not None and self.client >= 0:
+            try:
+                pb.disconnect(physicsClientId=self.client)
+            except pb.error:
+                pass
+            self.client = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def timed(fn, *args, repeats: int = 20, **kwargs) -> float:
+    """Median wall time of ``fn(*args)`` in milliseconds."""
+    times = []
+    for _ in range(repeats):
+        t0 = _time.perf_counter()
+        fn(*args, **kwargs)
+        times.append((_time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
