@@ -37,7 +37,7 @@ import numpy as np
 
 from .paths import cache_dir
 
-PREPARE_VERSION = 4
+PREPARE_VERSION = 5
 """Bump when ``prepare_urdf`` changes what it writes (invalidates the cache)."""
 
 URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/b1_description/urdf/b1-z1.urdf"
@@ -128,10 +128,17 @@ class CameraMount:
         return T
 
     def intrinsics(self) -> np.ndarray:
-        """3×3 pinhole matrix ``K`` (square pixels, principal point at the image centre)."""
+        """3×3 pinhole matrix ``K`` (square pixels), OpenCV convention: pixel (u, v) is centred
+        at integer coordinates (u, v).
+
+        The principal point (W/2, H/2 − 1) is where PyBullet's TinyRenderer actually samples
+        (it rasterises at pixel corners and flips rows): fitted against the analytic depth of
+        a tilted plane, this K back-projects every pixel to within 1 mm at 1.8 m, where the
+        textbook (W/2 − 0.5, H/2 − 0.5) is off by half a pixel (1 cm).
+        """
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
         return np.array(
-            [[fx, 0.0, self.width / 2.0], [0.0, fx, self.height / 2.0], [0.0, 0.0, 1.0]]
+            [[fx, 0.0, self.width / 2.0], [0.0, fx, self.height / 2.0 - 1.0], [0.0, 0.0, 1.0]]
         )
 
     @property
@@ -153,8 +160,9 @@ def rpy_to_matrix(rpy) -> np.ndarray:
     )
 
 
-FORWARD_CAMERA = CameraMount(name="forward", link=TRUNK_LINK, xyz=(0.335, 0.0, 0.04), rpy=(0.0, 0.30, 0.0))
-"""On the trunk's front face, pitched 0.30 rad down so a table 1–1.7 m ahead is in view."""
+FORWARD_CAMERA = CameraMount(name="forward", link=TRUNK_LINK, xyz=(0.335, 0.0, 0.04), rpy=(0.0, 0.15, 0.0))
+"""On the trunk's front face, pitched 0.15 rad down: sees table tops 0.25–0.75 m high from
+1.5 m away (vertical FOV ±21°) and the object until the wrist camera takes over up close."""
 WRIST_CAMERA = CameraMount(name="wrist", link=WRIST_LINK, xyz=(0.02, 0.0, 0.055), rpy=(0.0, 0.45, 0.0))
 """On top of the Z1's last link, looking along the gripper and down at the space between the
 jaws (the jaw tips are ~0.2 m ahead)."""
@@ -355,6 +363,22 @@ def _gripper_pieces(share_root: Path, out_dir: Path) -> dict[str, list[Path]]:
     return pieces
 
 
+# Links whose only geometry was a .dae visual: a plain cylinder keeps the arm whole in pictures
+# (visual only; they had no collision shape and get none).
+_EXTRA_VISUALS = {
+    "link01": ((0.0, 0.0, 0.02), (0.0, 0.0, 0.0), 0.0325, 0.05),
+    "link05": ((0.025, 0.0, 0.0), (0.0, math.pi / 2, 0.0), 0.03, 0.05),
+}
+
+
+def _add_cylinder_visual(link: ET.Element, xyz, rpy, radius: float, length: float) -> None:
+    vis = ET.SubElement(link, "visual")
+    ET.SubElement(vis, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
+    geo = ET.SubElement(vis, "geometry")
+    ET.SubElement(geo, "cylinder", radius=f"{radius:g}", length=f"{length:g}")
+    ET.SubElement(vis, "material", name="light_blue")
+
+
 def _add_box_pad(link: ET.Element, center, size) -> None:
     for tag in ("collision", "visual"):
         el = ET.SubElement(link, tag)
@@ -410,6 +434,8 @@ def prepare_urdf(source: Path | None = None, out_dir: Path | None = None) -> Pat
             mesh.set("filename", str(_resolve_package_uri(mesh.get("filename"), share_root)))
 
     links = {link.get("name"): link for link in root.findall("link")}
+    for name, (xyz, rpy, radius, length) in _EXTRA_VISUALS.items():
+        _add_cylinder_visual(links[name], xyz, rpy, radius, length)
     pieces = _gripper_pieces(share_root, out_dir)
     for link_name, paths in pieces.items():
         link = links[link_name]
