@@ -33,8 +33,8 @@ from . import cameras as cams
 from .terrain import Terrain, TerrainConfig, terrain_config
 
 
-class WorldError(RuntimeError):
-    """The world could not be built as configured."""
+class WorldError(ValueError):
+    """The world was configured or reset with invalid values."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class WorldConfig:
     """What the world is made of; lengths in metres, times in seconds."""
 
     terrain: str | TerrainConfig = "flat"
-    object: str = "mug_0"
+    object: str = "mug_classic_090"
     """A library object name or a path to a user ``.urdf`` / ``.obj`` / ``.stl``."""
     control_dt: float = 0.01
     substeps: int = 5
@@ -301,8 +301,9 @@ class World:
         mid = 0.5 * (base + table)
         if target is None:
             target = [mid[0], mid[1], 0.5 * (base[2] + table[2]) - 0.1]
-        if eye is None:
-            eye = [mid[0] - 0.6, mid[1] - 2.6, max(base[2], table[2]) + 1.2]
+        if eye is None:  # from the robot's right, far enough back to frame robot and table
+            span = float(np.linalg.norm(table[:2] - base[:2]))
+            eye = [mid[0] - 0.3, mid[1] - (1.4 + 0.9 * span), max(base[2], table[2]) + 0.6 + 0.35 * span]
         return cams.render_overview(self.client, eye, target, width, height)
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
