@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from . import _pybullet  # noqa: F401  (imports pybullet without its stdout banner)
 
 COMMANDS = {
     "objects": ("devigrasp.commands:objects", "list the object library"),
@@ -57,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(commands[args.command].main(args) or 0)
+    except BrokenPipeError:  # `devigrasp objects | head`: the reader left, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
