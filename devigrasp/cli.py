@@ -12,7 +12,6 @@ import importlib
 import os
 import sys
 
-from . import _pybullet  # noqa: F401  (imports pybullet without its stdout banner)
 
 COMMANDS = {
     "objects": ("devigrasp.commands:objects", "list the object library"),

@@ -1,6 +1,5 @@
 """The simulated world: terrain, table, target object, the B1 + Z1 and its cameras."""
 
-from .. import _pybullet  # noqa: F401  (first import of pybullet, without its banner)
 
 from .scene import World, WorldConfig, EpisodeLayout  # noqa: F401
 from .terrain import TERRAINS, Terrain, TerrainConfig, TerrainError, terrain_config  # noqa: F401

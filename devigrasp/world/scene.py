@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pybullet as pb
 
+from .._pybullet import connect
 from ..robot import RobotDescription, load_robot_description
 from . import cameras as cams
 from .terrain import Terrain, TerrainConfig, terrain_config
@@ -109,7 +110,7 @@ class World:
                  robot: RobotDescription | None = None):
         self.config = config or WorldConfig()
         self.robot = robot or load_robot_description()
-        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self.client = connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise WorldError("could not connect to PyBullet (a GUI needs a display)")
         self._gui = gui
