@@ -81,7 +81,7 @@ def test_object_loads_where_asked_and_rests_on_the_table(resting, name):
     moved = float(np.linalg.norm(p1 - p0))
     assert moved < 0.01, f"{name} moved {moved * 1000:.1f} mm in 1 s"
     assert _rotation_deg(q0, q1) < 2.0
-    assert abs(p1[2] - TABLE_TOP_Z) < 0.002, f"{name} rests at {p1[2] - TABLE_TOP_Z:+.4f} m from the table top"
+    assert abs(p1[2] - TABLE_TOP_Z) < 0.0005, f"{name} rests at {p1[2] - TABLE_TOP_Z:+.4f} m from the table top"
 
 
 def test_library_has_33_seen_and_6_unseen_in_every_category():

@@ -63,6 +63,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pybullet
+import scipy.spatial
 import trimesh
 
 from devigrasp.paths import ASSETS_DIR, cache_dir
@@ -74,7 +75,7 @@ SPLITS = ("seen", "unseen")
 USER = "user"
 
 LIBRARY_FILE = ASSETS_DIR / "objects" / "library.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 """Bump when the generated files change, so stale cache folders are not reused."""
 DEFAULT_MASS_KG = 0.1
 FRICTION = {"lateralFriction": 1.2, "spinningFriction": 0.002, "rollingFriction": 0.0005}
@@ -90,6 +91,8 @@ COLLISION_SECTORS = 16
 """Angular sectors of the analytic convex split of revolved shapes."""
 _HANDLE_BARS = 8
 _BAR_OVERLAP_M = 0.0005
+HULL_MARGIN_M = 0.001
+"""PyBullet's collision margin on mesh hulls; library hulls are shrunk by it (see ``_shrunk``)."""
 _DIGITS = 6  # vertex coordinates are stored rounded to 1 µm
 
 
@@ -306,6 +309,22 @@ def _hull(points: np.ndarray) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(points)
 
 
+def _shrunk(points: np.ndarray, margin: float = HULL_MARGIN_M) -> np.ndarray:
+    """Vertices of the hull of ``points`` with every face moved ``margin`` inwards.
+
+    Bullet collides a convex hull grown by its collision margin; shrinking the hull first
+    makes the collided surface the mesh's (edges rounded by the margin), so objects rest on
+    their face instead of ``margin`` above it. A part thinner than two margins (a 2 mm lip
+    chamfer) shrinks by half its centroid's depth instead.
+    """
+    hull = scipy.spatial.ConvexHull(points)
+    planes = hull.equations.copy()  # n·x + d <= 0 inside, n outward unit
+    inside = points[hull.vertices].mean(axis=0)
+    depth = -float(np.max(planes[:, :3] @ inside + planes[:, 3]))
+    planes[:, 3] += min(margin, 0.5 * depth)
+    return scipy.spatial.HalfspaceIntersection(planes, inside).intersections
+
+
 def _mug(p: Mapping[str, Any]) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
     mesh, parts = _vessel({**p, "profile": "linear", "segments": 1})
     if p.get("handle"):
@@ -471,7 +490,7 @@ def _build(spec: ObjectSpec, workdir: Path) -> dict:
     if kind != "user_mesh" and not mesh.is_watertight:
         raise ObjectError(f"library object {spec.name} built a mesh that is not watertight (a recipe bug)")
     if isinstance(collision, list):
-        hulls = [_hull(np.round(q, _DIGITS) + 0.0) for q in collision]
+        hulls = [_hull(np.round(_shrunk(q), _DIGITS) + 0.0) for q in collision]
         (workdir / "collision.obj").write_text(
             _obj_text([(h.vertices, h.faces) for h in hulls], [f"hull_{i:03d}" for i in range(len(hulls))]))
         collision = {"type": "hulls", "file": "collision.obj", "count": len(hulls)}
@@ -498,18 +517,19 @@ def _entry(spec: ObjectSpec) -> tuple[Path, dict]:
         return folder, _ENTRIES[memo]
     try:
         meta = json.loads((folder / "meta.json").read_text())
-        if meta.get("key") != key:
-            raise ValueError("stale")
     except (OSError, ValueError):
+        meta = None
+    if meta is None or meta.get("key") != key:  # missing, partial or stale: build aside, rename in
         shutil.rmtree(folder, ignore_errors=True)
         work = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=folder.parent))
         try:
-            meta = _build(spec, work)
-            (work / "meta.json").write_text(json.dumps(meta, sort_keys=True, indent=1) + "\n")
+            built = _build(spec, work)
+            (work / "meta.json").write_text(json.dumps(built, sort_keys=True, indent=1) + "\n")
             try:
                 os.rename(work, folder)
-            except OSError:  # another process finished first; its files are the same
-                pass
+            except OSError:  # another process renamed its identical folder in first
+                if not (folder / "meta.json").is_file():
+                    raise
         finally:
             shutil.rmtree(work, ignore_errors=True)
         meta = json.loads((folder / "meta.json").read_text())
