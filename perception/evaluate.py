@@ -1,0 +1,184 @@
+"""Offline evaluation of the estimators under every degradation level (no simulator).
+
+    python -m perception.evaluate [--json FILE] [--episodes N] [--steps N] [--seed S]
+
+Scenario (:class:`~perception.synthetic.BallScene`): a static ball (r = 4 cm) on a table,
+seen at 96x54 by a forward camera approaching on a swaying trunk and a wrist camera closing
+in from above, for ``steps`` high-level steps of 0.16 s. Per episode and level, each view is
+degraded with a :class:`~perception.degrade.Degrader` seeded by the episode seed, described
+once, and its back-projected point jittered; the same observations go to every estimator.
+
+Jitter: DESIGN §5 puts it "on the estimated 3-D target position". Here that is each view's
+estimated position -- its back-projected point, jittered with that view's stream -- before
+the temporal estimators, which is where a real localiser's error enters and what the
+estimators must be robust to (``--jitter-on measurement``, the default). Jitter added to the
+*output* of the estimator (``--jitter-on estimate``) passes through every estimator
+unchanged and only adds the same error floor to all of them.
+
+Metrics per (estimator, level): ``rmse_m`` and ``p95_err_m`` of the distance between the
+estimate and the true centre over the steps whose estimate is valid, and ``valid_frac``,
+the fraction of all steps with a valid estimate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .degrade import LEVELS, Degrader
+from .descriptor import DescriptorConfig, describe_view
+from .estimators import ESTIMATORS, make_estimator
+from .errors import InvalidInputError
+from .synthetic import BALL_SURFACE_OFFSET, BallScene
+
+__all__ = ["EvalConfig", "evaluate", "main", "markdown_table"]
+
+
+@dataclass
+class EvalConfig:
+    """What :func:`evaluate` runs.
+
+    Attributes:
+        episodes: episodes per level (seeds ``seed .. seed + episodes - 1``).
+        steps: high-level steps per episode.
+        seed: first episode seed.
+        levels: level names from :data:`~perception.degrade.LEVELS`.
+        estimators: estimator names from :data:`~perception.estimators.ESTIMATORS`.
+        jitter_on: ``"measurement"`` (each view's point) or ``"estimate"`` (the output).
+        radius: ball radius [m].
+    """
+
+    episodes: int = 20
+    steps: int = 100
+    seed: int = 0
+    levels: list[str] = field(default_factory=lambda: list(LEVELS))
+    estimators: list[str] = field(default_factory=lambda: ["raw", "ema", "kalman", "thm"])
+    jitter_on: str = "measurement"
+    radius: float = 0.04
+
+    def __post_init__(self) -> None:
+        bad = [lv for lv in self.levels if lv not in LEVELS]
+        if bad:
+            raise InvalidInputError(f"unknown levels {bad}; choose from {list(LEVELS)}")
+        bad = [e for e in self.estimators if e not in ESTIMATORS]
+        if bad:
+            raise InvalidInputError(f"unknown estimators {bad}; choose from {list(ESTIMATORS)}")
+        if self.jitter_on not in ("measurement", "estimate"):
+            raise InvalidInputError(f"jitter_on must be 'measurement' or 'estimate', got {self.jitter_on!r}")
+        if self.episodes < 1 or self.steps < 1:
+            raise InvalidInputError("episodes and steps must be >= 1")
+
+
+def evaluate(config: EvalConfig = EvalConfig()) -> dict:
+    """Run the evaluation; returns ``{"config", "rows", "seconds"}`` (rows: one per pair)."""
+    t0 = _time.perf_counter()
+    desc = DescriptorConfig(surface_offset=BALL_SURFACE_OFFSET * config.radius)
+    errs = {(e, lv): [] for e in config.estimators for lv in config.levels}
+    valid = {(e, lv): 0 for e in config.estimators for lv in config.levels}
+    total = 0
+    for ep in range(config.episodes):
+        scene = BallScene(seed=config.seed + ep, steps=config.steps, radius=config.radius)
+        truth = scene.target
+        clean = [scene.frames(k) for k in range(config.steps)]
+        total += config.steps
+        for lv in config.levels:
+            deg = Degrader(lv, seed=config.seed + ep)
+            ests = {e: make_estimator(e, descriptor=desc) for e in config.estimators}
+            prev: dict = {}
+            for k, frames in enumerate(clean):
+                obs = []
+                for fr in frames:
+                    dfr, _ = deg.frame(fr, k)
+                    o = describe_view(dfr, prev.get(fr.view), config=desc)
+                    if o.valid:
+                        prev[fr.view] = o
+                        if config.jitter_on == "measurement":
+                            o = o.with_point(deg.jitter(o.point, k, view=fr.view))
+                    obs.append(o)
+                t = k * scene.dt
+                for e, est in ests.items():
+                    r = est.update(obs, t)
+                    if r.valid and r.position is not None:
+                        p = r.position
+                        if config.jitter_on == "estimate":
+                            p = deg.jitter(p, k)
+                        errs[(e, lv)].append(float(np.linalg.norm(p - truth)))
+                        valid[(e, lv)] += 1
+    rows = []
+    for lv in config.levels:
+        raw_rmse = None
+        for e in config.estimators:
+            a = np.asarray(errs[(e, lv)])
+            rmse = float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
+            row = {
+                "estimator": e,
+                "level": lv,
+                "rmse_m": rmse,
+                "p95_err_m": float(np.percentile(a, 95)) if a.size else float("nan"),
+                "valid_frac": valid[(e, lv)] / total,
+                "steps": total,
+            }
+            if e == "raw":
+                raw_rmse = rmse
+            rows.append(row)
+        for row in rows[-len(config.estimators) :]:
+            row["rmse_vs_raw"] = (1.0 - row["rmse_m"] / raw_rmse) if raw_rmse else None
+    return {"config": asdict(config), "rows": rows, "seconds": time_since(t0)}
+
+
+def time_since(t0: float) -> float:
+    return round(_time.perf_counter() - t0, 3)
+
+
+def markdown_table(result: dict) -> str:
+    """The rows as a Markdown table (errors in metres, reduction vs raw in percent)."""
+    lines = [
+        "| level | estimator | rmse_m | p95_err_m | valid_frac | RMSE cut vs raw |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in result["rows"]:
+        cut = r.get("rmse_vs_raw")
+        cut_s = "—" if cut is None or r["estimator"] == "raw" else f"{100 * cut:.0f} %"
+        lines.append(
+            f"| {r['level']} | {r['estimator']} | {r['rmse_m']:.4f} | {r['p95_err_m']:.4f} | "
+            f"{r['valid_frac']:.3f} | {cut_s} |"
+        )
+    return "\n".join(lines)
+
+
+def _parse(argv: list[str] | None) -> tuple[EvalConfig, str | None]:
+    p = argparse.ArgumentParser(prog="python -m perception.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
+    p.add_argument("--episodes", type=int, default=EvalConfig.episodes)
+    p.add_argument("--steps", type=int, default=EvalConfig.steps)
+    p.add_argument("--seed", type=int, default=EvalConfig.seed)
+    p.add_argument("--levels", default=",".join(LEVELS), help="comma-separated level names")
+    p.add_argument("--estimators", default="raw,ema,kalman,thm", help="comma-separated estimator names")
+    p.add_argument("--jitter-on", choices=("measurement", "estimate"), default="measurement")
+    a = p.parse_args(argv)
+    cfg = EvalConfig(
+        episodes=a.episodes, steps=a.steps, seed=a.seed,
+        levels=[s for s in a.levels.split(",") if s], estimators=[s for s in a.estimators.split(",") if s],
+        jitter_on=a.jitter_on,
+    )  # fmt: skip
+    return cfg, a.json
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg, json_path = _parse(argv)
+    result = evaluate(cfg)
+    print(markdown_table(result))
+    print(f"\n{cfg.episodes} episodes x {cfg.steps} steps per level, jitter on {cfg.jitter_on}; {result['seconds']} s")
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
