@@ -66,6 +66,7 @@ import pybullet
 import scipy.spatial
 import trimesh
 
+from devigrasp._pybullet import connect
 from devigrasp.paths import ASSETS_DIR, cache_dir
 
 CATEGORIES = ("bowl", "ball", "box", "bottle", "mug", "tool")
@@ -588,7 +589,7 @@ def _shape_mesh(row) -> trimesh.Trimesh | None:
 def _urdf_geometry(path: Path):
     """Load a URDF at the identity in a private client: (collision mesh in its root link frame,
     root-link-to-inertial pose, total mass)."""
-    client = pybullet.connect(pybullet.DIRECT)
+    client = connect(pybullet.DIRECT)
     try:
         try:
             body = pybullet.loadURDF(str(path), physicsClientId=client)
