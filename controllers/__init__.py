@@ -1,5 +1,35 @@
 """Whole-body control for the Unitree B1 + Z1 on Placo and Pinocchio.
 
-Imports no simulator: the simulator bridge (``devigrasp.bridge``) fills a
-controller state and applies the torques this package returns.
+Imports no simulator: a bridge (``devigrasp.bridge`` for PyBullet) fills a ``RobotState``
+and applies the ``Actuation`` a controller returns.
+
+- ``RobotModel`` (model.py): placo/Pinocchio model from the prepared URDF; the arm-base frame.
+- ``RobotState`` (state.py): preallocated state the bridge writes.
+- ``GaitConfig``, ``GaitScheduler``, ``FootholdPlanner``, ``swing_point`` (gait.py): trot/stand
+  scheduling, Raibert footholds on a terrain height map, swing trajectories.
+- ``WholeBodyQP``, ``WholeBodyController``, ``SafeHold`` (wbc.py): the placo ``DynamicsSolver``
+  QP, the 100 Hz controller (``arm="qp"`` or ``arm="dls"``), the safe fallback.
+- ``ArmKinematics``, ``DLSArmIK`` (dls.py): damped-least-squares arm IK (λ = 0.05).
+- ``GripperController`` (gripper.py): bounded-force closing and hold detection.
+- ``Command``, ``Actuation`` (command.py); errors rooted at ``ControllerError`` (errors.py).
+
+``controllers.interface`` re-exports what a policy needs.
 """
+
+from .command import Actuation, Command
+from .errors import (ConfigError, ControllerError, FrameNotFound, NonFiniteState, QPFailure,
+                     TorqueLimitExceeded)
+from .state import RobotState
+from .model import RobotModel, RobotSpec, matrix_to_rpy, quat_to_matrix, rpy_to_matrix
+from .gait import FootholdPlanner, GaitConfig, GaitScheduler, flat_ground, swing_point
+from .gripper import GripperConfig, GripperController
+from .dls import ArmKinematics, DLSArmIK
+from .wbc import SafeHold, WBCConfig, WholeBodyController, WholeBodyQP
+
+__all__ = [
+    "Actuation", "ArmKinematics", "Command", "ConfigError", "ControllerError", "DLSArmIK",
+    "FootholdPlanner", "FrameNotFound", "GaitConfig", "GaitScheduler", "GripperConfig",
+    "GripperController", "NonFiniteState", "QPFailure", "RobotModel", "RobotSpec", "RobotState",
+    "SafeHold", "TorqueLimitExceeded", "WBCConfig", "WholeBodyController", "WholeBodyQP",
+    "flat_ground", "matrix_to_rpy", "quat_to_matrix", "rpy_to_matrix", "swing_point",
+]

@@ -1,0 +1,309 @@
+"""Gait: a trot/stand scheduler with a gait clock, a Raibert foothold planner that reads the
+terrain height map, and swing trajectories with position, velocity and acceleration.
+
+Leg order everywhere here is the controller's, ``RobotSpec.leg_names`` (FL, FR, RL, RR).
+
+Trot (defaults): period 0.5 s, duty 0.6, FL/RR at phase 0, FR/RL at phase 0.5, step height
+0.08 m. A leg is in stance while its phase ``(φ + offset) mod 1 < duty``. Because duty > 0.5
+there are two all-stance windows per cycle (φ ∈ [0, 1 − duty + ...)): the scheduler stops
+(trot → stand) only by freezing the clock inside one, and starts (stand → trot) from there, so
+no foot is ever dropped or lifted mid-swing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .errors import ConfigError
+
+HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""Terrain height map ``h(x, y)`` [m], vectorised over numpy arrays (world frame)."""
+
+
+def flat_ground(x, y):
+    return np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
+
+
+@dataclass
+class GaitConfig:
+    period: float = 0.5
+    """[s] one gait cycle"""
+    duty: float = 0.6
+    """stance fraction of a cycle, in (0.5, 1)"""
+    offsets: tuple[float, ...] = (0.0, 0.5, 0.5, 0.0)
+    """phase offset per leg (FL, FR, RL, RR)"""
+    step_height: float = 0.08
+    """[m] swing apex above the highest terrain point along the swing"""
+    apex_at: float = 0.5
+    """fraction of the swing at which the apex is reached"""
+    xy_delay: float = 0.0
+    """fraction of the swing the foot lifts before moving horizontally (stairs: 0.25)"""
+    raibert_gain: float = 0.1
+    """[s] foothold correction per m/s of velocity error (achieved − commanded)"""
+    max_step: float = 0.18
+    """[m] foothold distance from the nominal one, clipped"""
+    edge_clearance: float = 0.0
+    """[m] keep footholds this far from height discontinuities (stairs: 0.09)"""
+    accel: float = 0.6
+    """[m/s²] ramp of the forward velocity reference"""
+    yaw_accel: float = 2.0
+    """[rad/s²] ramp of the yaw-rate reference"""
+    start_threshold: float = 1e-3
+    """|v| [m/s] or |ω| [rad/s] above which the robot trots"""
+    leash_pos: float = 0.05
+    """[m] the base reference never runs further ahead of the measured base"""
+    leash_yaw: float = 0.1
+    """[rad]"""
+
+    def __post_init__(self):
+        if not 0.5 < self.duty < 1.0:
+            raise ConfigError(f"duty must be in (0.5, 1), got {self.duty}")
+        if self.period <= 0:
+            raise ConfigError(f"period must be > 0 s, got {self.period}")
+        if len(self.offsets) != 4:
+            raise ConfigError(f"offsets needs one phase per leg (4), got {self.offsets}")
+        if not 0.0 <= self.xy_delay < self.apex_at < 1.0:
+            raise ConfigError(f"need 0 <= xy_delay < apex_at < 1, got {self.xy_delay}, {self.apex_at}")
+
+    @property
+    def swing_time(self) -> float:
+        return (1.0 - self.duty) * self.period
+
+    @property
+    def stance_time(self) -> float:
+        return self.duty * self.period
+
+    @classmethod
+    def stairs(cls) -> "GaitConfig":
+        """Slower trot for stairs (ROBOT-NOTES): period 0.7 s, swing 0.28 s, lift before
+        moving forward, apex at 40 %, clearance 0.10 m, footholds 9 cm from riser edges."""
+        return cls(period=0.7, duty=0.6, step_height=0.10, apex_at=0.4, xy_delay=0.25, edge_clearance=0.09)
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """Minimum-jerk profile on s ∈ [0, 1]: value, d/ds, d²/ds²."""
+    if s <= 0.0:
+        return 0.0, 0.0, 0.0
+    if s >= 1.0:
+        return 1.0, 0.0, 0.0
+    s2, s3 = s * s, s * s * s
+    return 10 * s3 - 15 * s2 * s2 + 6 * s3 * s2, 30 * s2 - 60 * s3 + 30 * s2 * s2, 60 * s - 180 * s2 + 120 * s3
+
+
+@dataclass
+class FootTarget:
+    """What the whole-body QP tracks for one foot this tick (world frame)."""
+
+    stance: bool = True
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acc: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+
+
+def swing_point(p0, p1, apex_z, s, T, apex_at=0.5, xy_delay=0.0):
+    """Swing trajectory from lift-off ``p0`` to touchdown ``p1`` with apex height ``apex_z``
+    (world z) at swing fraction ``apex_at``; the horizontal motion starts at ``xy_delay``.
+
+    Returns position, velocity [m/s], acceleration [m/s²] at fraction ``s`` of a swing lasting
+    ``T`` seconds. Horizontal: minimum jerk; vertical: minimum jerk up to the apex, then down.
+    """
+    p0 = np.asarray(p0, float)
+    p1 = np.asarray(p1, float)
+    pos, vel, acc = np.empty(3), np.zeros(3), np.zeros(3)
+    sx = (s - xy_delay) / (1.0 - xy_delay)
+    f, df, ddf = min_jerk(sx)
+    k = 1.0 / ((1.0 - xy_delay) * T)
+    d = p1[:2] - p0[:2]
+    pos[:2] = p0[:2] + d * f
+    vel[:2] = d * df * k
+    acc[:2] = d * ddf * k * k
+    if s < apex_at:
+        a, b, u, span = p0[2], apex_z, s / apex_at, apex_at * T
+    else:
+        a, b, u, span = apex_z, p1[2], (s - apex_at) / (1.0 - apex_at), (1.0 - apex_at) * T
+    f, df, ddf = min_jerk(u)
+    pos[2] = a + (b - a) * f
+    vel[2] = (b - a) * df / span
+    acc[2] = (b - a) * ddf / (span * span)
+    return pos, vel, acc
+
+
+class FootholdPlanner:
+    """Raibert heuristic with a yaw term, on a terrain height map.
+
+    Touchdown point = hip's predicted position at touchdown (base reference extrapolated with the
+    commanded (v, ω)) + ``v·T_stance/2`` + ``raibert_gain·(v_measured − v_commanded)``, the
+    yaw term rotating the hip offset by ``ω·T_stance/2``; clipped to ``max_step`` around the
+    nominal foothold. Height: the highest point under the foot sphere, ``max over the disc of
+    h + √(r² − d²)`` (feet frames are sphere centres). With ``edge_clearance`` the foothold
+    slides away from height steps (riser edges).
+    """
+
+    def __init__(self, nominal_xy: np.ndarray, foot_radius: float, height: HeightFn = flat_ground):
+        self.nominal_xy = np.asarray(nominal_xy, float)[:, :2]
+        self.r = foot_radius
+        self.height = height
+        ang = np.linspace(0, 2 * math.pi, 8, endpoint=False)
+        rings = [(0.0, 0.0)] + [(rr * math.cos(a), rr * math.sin(a)) for rr in (0.5 * foot_radius, foot_radius) for a in ang]
+        self._disc = np.array(rings)
+        self._disc_d = np.linalg.norm(self._disc, axis=1)
+
+    def foot_z(self, x: float, y: float) -> float:
+        """Sphere-centre height of a foot resting on the terrain at (x, y)."""
+        h = self.height(x + self._disc[:, 0], y + self._disc[:, 1])
+        return float(np.max(h + np.sqrt(np.maximum(self.r**2 - self._disc_d**2, 0.0))))
+
+    def plan(self, leg: int, base_xy, yaw: float, v_world_cmd, omega: float, v_world_meas, t_remaining: float,
+             cfg: GaitConfig) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        yaw_td = yaw + omega * t_remaining
+        base_td = np.asarray(base_xy) + np.asarray(v_world_cmd) * t_remaining
+        hx, hy = self.nominal_xy[leg]
+        ct, st = math.cos(yaw_td), math.sin(yaw_td)
+        hip = base_td + np.array([ct * hx - st * hy, st * hx + ct * hy])
+        # Raibert: half a stance of motion ahead, plus velocity feedback; yaw term: the hip's
+        # tangential velocity from ω over half a stance.
+        half = 0.5 * cfg.stance_time
+        yaw_vel = omega * np.array([-(st * hx + ct * hy), ct * hx - st * hy])
+        p = hip + (np.asarray(v_world_cmd) + yaw_vel) * half + cfg.raibert_gain * (np.asarray(v_world_meas) - v_world_cmd)
+        nom = hip
+        d = p - nom
+        n = float(np.hypot(*d))
+        if n > cfg.max_step:
+            p = nom + d * (cfg.max_step / n)
+        if cfg.edge_clearance > 0.0:
+            p = self._away_from_edges(p, cfg.edge_clearance, np.array([c, s]))
+        return np.array([p[0], p[1], self.foot_z(p[0], p[1])])
+
+    def _away_from_edges(self, p, clearance, fwd):
+        """Slide a foothold along the heading until no height step lies within ``clearance``."""
+        offs = np.linspace(-clearance, clearance, 7)
+        best, best_cost = p, None
+        for shift in np.linspace(-2 * clearance, 2 * clearance, 17):
+            q = p + fwd * shift
+            h = self.height(q[0] + fwd[0] * offs, q[1] + fwd[1] * offs)
+            cost = float(np.ptp(h)) * 100.0 + abs(shift)
+            if best_cost is None or cost < best_cost:
+                best, best_cost = q, cost
+        return best
+
+
+class GaitScheduler:
+    """Gait clock, stand/trot mode, velocity ramps, base reference and per-foot targets."""
+
+    def __init__(self, cfg: GaitConfig, planner: FootholdPlanner, dt: float):
+        self.cfg = cfg
+        self.planner = planner
+        self.dt = dt
+        self.phase = 0.02
+        self.trotting = False
+        self.v = 0.0
+        self.omega = 0.0
+        self.base_ref = np.zeros(2)
+        self.yaw_ref = 0.0
+        self.targets = [FootTarget() for _ in range(4)]
+        self._liftoff = np.zeros((4, 3))
+        self._latched = np.zeros((4, 3))
+        self._in_swing = np.zeros(4, dtype=bool)
+        self._apex = np.zeros(4)
+        self._td = np.zeros((4, 3))
+
+    def reset(self, base_xy, yaw: float, feet_world: np.ndarray) -> None:
+        self.phase, self.trotting, self.v, self.omega = 0.02, False, 0.0, 0.0
+        self.base_ref[:] = base_xy
+        self.yaw_ref = yaw
+        for i in range(4):
+            self._latched[i] = feet_world[i]
+            self._latched[i, 2] = self.planner.foot_z(*feet_world[i, :2])
+            self.targets[i] = FootTarget(True, self._latched[i].copy())
+        self._in_swing[:] = False
+
+    def leg_phase(self, leg: int) -> float:
+        return (self.phase + self.cfg.offsets[leg]) % 1.0
+
+    def all_stance(self, phase: float | None = None) -> bool:
+        ph = self.phase if phase is None else phase
+        return all((ph + o) % 1.0 < self.cfg.duty for o in self.cfg.offsets)
+
+    def update(self, v_cmd: float, omega_cmd: float, base_xy, yaw_meas: float, v_world_meas, feet_world: np.ndarray):
+        cfg, dt = self.cfg, self.dt
+        # velocity ramps
+        self.v += float(np.clip(v_cmd - self.v, -cfg.accel * dt, cfg.accel * dt))
+        self.omega += float(np.clip(omega_cmd - self.omega, -cfg.yaw_accel * dt, cfg.yaw_accel * dt))
+        moving = abs(v_cmd) > cfg.start_threshold or abs(omega_cmd) > cfg.start_threshold
+        still = abs(self.v) < 0.02 and abs(self.omega) < 0.05
+        # clock
+        if self.trotting:
+            new = self.phase + dt / cfg.period
+            crossed = math.floor(new * 2.0) != math.floor(self.phase * 2.0)  # passed 0 or 0.5
+            self.phase = new % 1.0
+            if crossed and not moving and still:
+                self.trotting = False
+                self.phase = (round(self.phase * 2.0) / 2.0 + 0.02) % 1.0
+        elif moving:
+            self.trotting = True
+        if not self.trotting:
+            self.v, self.omega = (self.v, self.omega) if moving else (0.0, 0.0)
+        # base reference: integrate the ramped command, leashed to the measured base
+        c, s = math.cos(self.yaw_ref), math.sin(self.yaw_ref)
+        v_world = np.array([c * self.v, s * self.v])
+        self.base_ref += v_world * dt
+        self.yaw_ref += self.omega * dt
+        d = self.base_ref - base_xy
+        n = float(np.hypot(*d))
+        if n > cfg.leash_pos:
+            self.base_ref = np.asarray(base_xy, float) + d * (cfg.leash_pos / n)
+        dy = (self.yaw_ref - yaw_meas + math.pi) % (2 * math.pi) - math.pi
+        if abs(dy) > cfg.leash_yaw:
+            self.yaw_ref = yaw_meas + math.copysign(cfg.leash_yaw, dy)
+        # feet
+        T_sw = cfg.swing_time
+        for i in range(4):
+            tgt = self.targets[i]
+            ph = self.leg_phase(i) if self.trotting else 0.0
+            swing = self.trotting and ph >= cfg.duty
+            if swing:
+                s_sw = (ph - cfg.duty) / (1.0 - cfg.duty)
+                if not self._in_swing[i]:
+                    self._in_swing[i] = True
+                    self._liftoff[i] = feet_world[i]
+                t_rem = (1.0 - s_sw) * T_sw
+                td = self.planner.plan(i, self.base_ref, self.yaw_ref, v_world, self.omega, v_world_meas, t_rem, cfg)
+                self._td[i] = td
+                apex = max(self._liftoff[i, 2], td[2], self._path_max(self._liftoff[i], td)) + cfg.step_height
+                p, v, a = swing_point(self._liftoff[i], td, apex, s_sw, T_sw, cfg.apex_at, cfg.xy_delay)
+                tgt.stance = False
+                tgt.pos[:], tgt.vel[:], tgt.acc[:] = p, v, a
+            else:
+                if self._in_swing[i]:
+                    # touchdown: latch the measured xy, z from the terrain (not the measured foot,
+                    # else the trunk creeps up)
+                    self._in_swing[i] = False
+                    x, y = feet_world[i, 0], feet_world[i, 1]
+                    self._latched[i] = (x, y, self.planner.foot_z(x, y))
+                    tgt.normal = self.surface_normal(x, y)
+                tgt.stance = True
+                tgt.pos[:] = self._latched[i]
+                tgt.vel[:] = 0.0
+                tgt.acc[:] = 0.0
+        return self.targets
+
+    def _path_max(self, p0, p1) -> float:
+        """Highest foot-sphere height along the straight swing path (5 samples)."""
+        xs = np.linspace(p0[0], p1[0], 5)
+        ys = np.linspace(p0[1], p1[1], 5)
+        return float(np.max(self.planner.height(xs, ys))) + self.planner.r
+
+    def surface_normal(self, x: float, y: float, h: float = 0.03) -> np.ndarray:
+        f = self.planner.height
+        gx = (f(np.array([x + h]), np.array([y]))[0] - f(np.array([x - h]), np.array([y]))[0]) / (2 * h)
+        gy = (f(np.array([x]), np.array([y + h]))[0] - f(np.array([x]), np.array([y - h]))[0]) / (2 * h)
+        n = np.array([-gx, -gy, 1.0])
+        if abs(gx) > 1.0 or abs(gy) > 1.0:  # a riser edge, not a surface: keep vertical
+            return np.array([0.0, 0.0, 1.0])
+        return n / np.linalg.norm(n)
