@@ -285,31 +285,34 @@ class Degrader:
         """
         mask = _v.mask_array(mask)
         depth = _v.depth_array(depth, mask.shape)
-        step = _v.integer("step", step, lo=0)
+        if type(step) is not int or step < 0:
+            step = _v.integer("step", step, lo=0)
         vid = view_id(view)
         out_mask = mask.copy()
         out_depth = depth.copy()
         if not (self._dropout_on or self._occl_on or self._noise_on):
             return out_mask, out_depth, DegradationInfo()
-        n_mask = int(np.count_nonzero(out_mask))
+        idx = out_mask.reshape(-1).nonzero()[0]
+        n_mask = int(idx.size)
         if n_mask == 0:
             return out_mask, out_depth, DegradationInfo()
 
         # Dropout first: when it fires the other operators would be overwritten anyway, so
         # they are skipped -- their draws live in their own streams, so nothing shifts.
         if self._dropout_on and self._keyed(step, vid, 2).random() < self.level.dropout_p:
-            out_depth[out_mask] = INVALID_DEPTH
+            out_depth.reshape(-1)[idx] = INVALID_DEPTH
             out_mask[:] = False
             return out_mask, out_depth, DegradationInfo(dropout=True, removed_pixels=n_mask)
 
         noisy = 0
         if self._noise_on:
-            idx = out_mask.reshape(-1).nonzero()[0]
             flat = out_depth.reshape(-1)
             z = flat[idx].astype(np.float64)
-            ok = (z > 0.0) & (z <= _v.MAX_VALID_DEPTH)  # NaN compares False
-            if np.count_nonzero(ok) < idx.size:
+            zmax = z.max()
+            if not (z.min() > 0.0 and zmax <= _v.MAX_VALID_DEPTH):  # some invalid (or NaN)
+                ok = (z > 0.0) & (z <= _v.MAX_VALID_DEPTH)
                 idx, z = idx[ok], z[ok]
+                zmax = z.max() if z.size else 0.0
             noisy = int(idx.size)
             if noisy:
                 # One normal per valid target pixel in raster order, drawn before occlusion
@@ -323,7 +326,8 @@ class Degrader:
                     n *= self._sigma_abs
                     n += z
                 np.maximum(n, self._near, out=n)
-                np.minimum(n, _v.MAX_VALID_DEPTH, out=n)
+                if zmax * (1.0 + 9.0 * self._sigma_rel) + 9.0 * self._sigma_abs > _v.MAX_VALID_DEPTH:
+                    np.minimum(n, _v.MAX_VALID_DEPTH, out=n)  # only for inputs near the limit
                 flat[idx] = n
 
         occl = False

@@ -201,16 +201,18 @@ class MaskStats:
 def mask_stats(frame: CameraFrame) -> MaskStats:
     """Count, centroid and depth statistics of the valid-depth target pixels of ``frame``."""
     mask = frame.mask
-    n_mask = int(np.count_nonzero(mask))
+    idx = mask.reshape(-1).nonzero()[0]
+    n_mask = int(idx.size)
     if n_mask == 0:
         return MaskStats(0, 0)
-    idx = mask.reshape(-1).nonzero()[0]
     z = frame.depth.reshape(-1)[idx]
-    ok = (z > 0) & (z <= MAX_VALID_DEPTH)  # False for NaN, inf, 0, negatives
-    n_valid = int(np.count_nonzero(ok))
-    if n_valid == 0:
-        return MaskStats(n_mask, 0)
-    if n_valid < n_mask:
+    if z.min() > 0 and z.max() <= MAX_VALID_DEPTH:  # fast path: all valid (False if any NaN)
+        n_valid = n_mask
+    else:
+        ok = (z > 0) & (z <= MAX_VALID_DEPTH)  # False for NaN, inf, 0, negatives
+        n_valid = int(np.count_nonzero(ok))
+        if n_valid == 0:
+            return MaskStats(n_mask, 0)
         idx, z = idx[ok], z[ok]
     z = z.astype(np.float64)
     W = mask.shape[1]
