@@ -253,7 +253,8 @@ class KalmanEstimator(Estimator):
         r0: measurement std [m] of a fully reliable view.
         rho_floor: reliability floor ε in ``R0 / max(rho, ε)``.
         accel_std: process acceleration std [m/s²].
-        init_pos_std, init_vel_std: initial state std [m], [m/s].
+        init_vel_std: initial velocity std [m/s]; the initial position covariance is the
+            initialising measurement's ``R_i``.
         gate: χ²₃ threshold on the squared Mahalanobis distance (None disables gating).
         coast_limit: K, steps of prediction-only before the track is lost.
         reinit_after: consecutive all-rejected steps before re-initialising.
@@ -268,7 +269,6 @@ class KalmanEstimator(Estimator):
         r0: float = 0.03,
         rho_floor: float = 0.05,
         accel_std: float = 0.05,
-        init_pos_std: float = 0.1,
         init_vel_std: float = 0.05,
         gate: float | None = CHI2_3DOF_99,
         coast_limit: int = 3,
@@ -279,7 +279,6 @@ class KalmanEstimator(Estimator):
         self.r0 = _v.real("r0", r0, lo=1e-9)
         self.rho_floor = _v.real("rho_floor", rho_floor, lo=1e-9, hi=1.0)
         self.accel_std = _v.real("accel_std", accel_std, lo=0.0)
-        self.init_pos_std = _v.real("init_pos_std", init_pos_std, lo=1e-9)
         self.init_vel_std = _v.real("init_vel_std", init_vel_std, lo=0.0)
         self.gate = None if gate is None else _v.real("gate", gate, lo=0.0)
         self.coast_limit = _v.integer("coast_limit", coast_limit, lo=0)
@@ -314,10 +313,13 @@ class KalmanEstimator(Estimator):
                 self._FQ_cache[key] = fq
         return fq
 
-    def _init_at(self, z: np.ndarray) -> None:
+    def _init_at(self, o: ViewObservation) -> None:
         kf = self.kf
-        kf.x = np.concatenate([z, np.zeros(3)]).reshape(6, 1)
-        kf.P = np.diag([self.init_pos_std**2] * 3 + [self.init_vel_std**2] * 3)
+        kf.x = np.concatenate([o.point, np.zeros(3)]).reshape(6, 1)
+        P = np.zeros((6, 6))
+        P[:3, :3] = self._R(o)
+        P[3:, 3:] = np.eye(3) * self.init_vel_std**2
+        kf.P = P
         self._started, self._lost, self._coast, self._rejected_streak = True, False, 0, 0
 
     def _R(self, o: ViewObservation) -> np.ndarray:
@@ -351,7 +353,7 @@ class KalmanEstimator(Estimator):
                 self._coast += 1
                 return self._estimate("lost")
             best = max(valid, key=lambda o: o.reliability)
-            self._init_at(best.point)
+            self._init_at(best)
             rest = [o for o in valid if o is not best]
             for o in rest:
                 R = self._R(o)
@@ -381,7 +383,7 @@ class KalmanEstimator(Estimator):
             self._rejected_streak += 1
             if self._rejected_streak >= self.reinit_after:
                 best = max(rejected, key=lambda o: o.reliability)
-                self._init_at(best.point)
+                self._init_at(best)
                 return self._estimate("reinit")
         self._coast += 1
         if self._coast > self.coast_limit:

@@ -236,7 +236,7 @@ class TargetRecovery:
         self._rec_tau: np.ndarray | None = None
         self._rec_point: np.ndarray | None = None
         self._rec_conf = 0.0
-        self._rec_age = 0
+        self._rec_step = 0  # step of the last current/memory evidence
 
     def _phi(self, age: int) -> float:
         return 1.0 / (1.0 + age / max(self.hold, 1))
@@ -331,14 +331,12 @@ class TargetRecovery:
         initialised = self._rec_tau is not None
         fresh_evidence = g_cur > 0.0 or g_mem > 0.0
         if initialised and fresh_evidence:
-            phi = self._phi(self._rec_age)
-            g_rec = self.inertia * self._rec_conf * phi
+            # previous recovery, faded by the steps since its last evidence (0 when steady)
+            g_rec = self.inertia * self._rec_conf * self._phi(max(step - self._rec_step - 1, 0))
         elif initialised:
             g_rec = 1.0
-            phi = self._phi(self._rec_age + 1)
         else:
             g_rec = 0.0
-            phi = 1.0
         total = g_cur + g_mem + g_rec
         if total <= 0.0:
             gates = (0.0, 0.0, 0.0)
@@ -354,10 +352,8 @@ class TargetRecovery:
             self._rec_tau = tau
             self._rec_conf = min(conf, 1.0)
             self._rec_point = self._mix_points(cur, mem, l_cur, l_mem, l_rec)
-            self._rec_age = 0
-        else:
-            self._rec_age += 1
-        age = self._rec_age
+            self._rec_step = step
+        age = step - self._rec_step
         valid = self.max_age is None or age <= self.max_age
         rec = Hypothesis(
             tau=self._rec_tau.copy(),
