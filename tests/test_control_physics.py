@@ -1,0 +1,84 @@
+"""Short physics runs of the whole-body controller in PyBullet (World: 2 ms physics, 100 Hz
+controller, torques held). Each test states its scenario and tolerance."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from devigrasp.control_check import SCENARIOS, Scenario, run_scenario
+
+
+def test_stand_reach_tracks_ee_within_5mm_2deg():
+    """Standing 1 s settle + 6 s: two EE reaches in the arm-base frame ((0.45, 0, 0.10) pitched
+    0.5 rad, then (0.40, 0.15, 0.0) pitched 0.8 / yawed 0.3), each reached by minimum jerk over
+    1 s and measured from 1.5 s after it starts: p95 error ≤ 5 mm and ≤ 2°; no fall."""
+    sc = replace(SCENARIOS["stand_reach"], duration=6.0, goals=SCENARIOS["stand_reach"].goals[:2], measure=(0, 1e9))
+    r = run_scenario(sc)
+    assert not r["fell"]
+    assert r["ee_pos_err_mm_p95"] <= 5.0 and r["ee_rot_err_deg_p95"] <= 2.0, r
+    assert r["faults"] == 0
+
+
+def test_trot_tracks_speed_within_10_percent():
+    """Trot at 0.4 m/s on flat ground for 5 s (after 1 s standing): mean forward speed over
+    the last 3 s within 10 % of 0.4 m/s, yaw rate within 0.04 rad/s of 0, roll/pitch < 0.1 rad."""
+    sc = replace(SCENARIOS["trot_0.40"], duration=5.0, measure=(2.0, 1e9))
+    r = run_scenario(sc)
+    assert not r["fell"]
+    assert abs(r["v_achieved"] - 0.4) <= 0.04, r
+    assert abs(r["yaw_rate_achieved"]) <= 0.04
+    assert r["max_roll_rad"] < 0.1 and r["max_pitch_rad"] < 0.1
+
+
+def test_turn_tracks_yaw_rate_within_10_percent():
+    """Trot in place turning at 0.6 rad/s for 4 s: mean yaw rate over the last 2 s within 10 %."""
+    sc = replace(SCENARIOS["turn_0.6"], duration=4.0, measure=(2.0, 1e9))
+    r = run_scenario(sc)
+    assert not r["fell"] and abs(r["yaw_rate_achieved"] - 0.6) <= 0.06, r
+
+
+def test_trot_with_ee_held_relative_to_trunk_within_15mm():
+    """Trot at 0.22 m/s for 5 s holding the EE at (0.45, 0, 0.10), pitch 0.5 rad in the arm-base
+    frame: p95 error relative to the arm base ≤ 15 mm."""
+    sc = replace(SCENARIOS["trot_ee_hold"], duration=5.0, measure=(2.0, 1e9))
+    r = run_scenario(sc)
+    assert not r["fell"] and r["ee_pos_err_mm_p95"] <= 15.0, r
+
+
+def test_forced_qp_failures_fall_back_safely(monkeypatch):
+    """Standing, the QP is made to fail on 10 consecutive ticks: the bridge applies the held
+    last-good torques instead (the robot stays up, trunk height within 3 cm) and reports 10
+    faults, each naming QPFailure; control then resumes."""
+    from controllers import RobotModel, WholeBodyController
+    from devigrasp.bridge import ControlBridge
+    from devigrasp.world import World, WorldConfig
+
+    world = World(WorldConfig(object="box_cube_050", table_distance=80.0))
+    try:
+        world.reset(0)
+        model = RobotModel(world.robot.urdf_path)
+        ctrl = WholeBodyController(model)
+        bridge = ControlBridge(world.client, world.robot_id, model)
+        ctrl.reset(bridge.read())
+        z = []
+        for k in range(200):
+            if 100 <= k < 110:
+                ctrl.qp.fail_next = True
+            act = bridge.tick(ctrl, k * 0.01)
+            assert act.safe == (100 <= k < 110)
+            world.step(None)
+            z.append(bridge.state.base_pos[2])
+        assert len(bridge.faults) == 10 and all("QPFailure" in f.error for f in bridge.faults)
+        assert abs(z[-1] - z[99]) < 0.03 and min(z[100:]) > 0.45
+    finally:
+        world.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rough", "slope", "stairs"])
+def test_terrain_crossing_one_seed(name):
+    """Seed 0 of each bench terrain: 3 m crossed without a fall."""
+    r = run_scenario(SCENARIOS[name], seed=0)
+    assert r["crossed"] and not r["fell"], r
