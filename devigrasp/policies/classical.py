@@ -1,0 +1,410 @@
+"""The classical grasp policy: no training, driven only by a target estimator and the
+object's offline grasp candidates.
+
+Phases (``Phase``): ``approach`` (walk and turn until the arm base stands ``standoff`` in front
+of the target) → ``align`` (stop, let the base settle, re-plan) → ``pregrasp`` (move the
+end-effector to the chosen candidate backed off ``pregrasp_offset`` along its approach axis,
+gripper open to the object's width plus a margin) → ``grasp`` (advance along the approach
+axis, close) → ``lift`` → ``hold``. A ``wait`` phase stops the base and the arm whenever the
+target estimate is invalid, so the policy never charges toward a stale goal; it resumes the
+interrupted phase when the estimate comes back.
+
+**What the policy knows.** The robot's own pose (odometry) and arm state; the identity of the
+object (its size and candidate set, as a known-object grasp pipeline does); and, per step, the
+*estimate* of the target's 3-D position from the configured estimator (``raw``, ``ema``,
+``kalman``, ``thm``) fed with the degraded views — never the true pose, except for
+``oracle``, which reads the privileged object pose (the upper bound of DESIGN §7).
+
+**From the estimate to an object pose.** The estimators track the robust centre of the
+*visible* surface. The policy turns it into the object frame origin (bottom centre) with the
+known object size: z − ``visible_height_fraction``·H, and pushed away from the viewing
+direction by ``visible_depth_fraction``·(half the footprint) times the horizontal part of the
+viewing ray (zero when looking straight down). Yaw comes from the principal axis of the
+back-projected mask points of the latest valid view (held when no view sees the target); the
+two yaws 180° apart are both scored.
+
+**Candidate score** (the classical counterpart of the paper's state-conditioned grasp
+attention), for each candidate transformed into the arm-base frame by the current base pose::
+
+    score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness)
+
+- ``reach`` ∈ {0, 1}: DLS IK (``controllers.DLSArmIK``, λ = 0.05) reaches both the grasp and
+  the pre-grasp pose within 1 cm / 0.1 rad inside the joint limits, from the current arm
+  configuration (ROBOT-NOTES: top-down and tilted approaches reach, side approaches mostly
+  do not; the base pose is the lever: ``approach`` sets it so the target sits ``standoff``
+  ahead);
+- ``quality``: the sampler's geometric score (antipodality, centring on the pads);
+- ``top`` = −approach·z: 1 for a vertical top-down approach, 0 for a horizontal one;
+- ``clearance``: height of the pinch point above the table top, saturating at 3 cm
+  (robust to estimate error in z);
+- ``nearness`` = exp(−‖p_grasp − p_ee‖ / 0.3): shorter arm motions.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.model import matrix_to_rpy, rpy_to_matrix
+
+from ..task import ACTION_SCALE, StepObservation, normalize_action
+
+CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
+
+
+class Phase(str, enum.Enum):
+    APPROACH = "approach"
+    ALIGN = "align"
+    PREGRASP = "pregrasp"
+    GRASP = "grasp"
+    CLOSE = "close"
+    LIFT = "lift"
+    HOLD = "hold"
+    WAIT = "wait"
+    RETREAT = "retreat"
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    standoff: float = 0.45
+    """Target distance ahead of the arm base at which the base stops [m]."""
+    standoff_tolerance: float = 0.04
+    heading_tolerance: float = 0.08
+    """[rad]"""
+    k_v: float = 1.2
+    k_omega: float = 1.5
+    fixed_jaw_clearance: float = 0.008
+    """[m] the fixed jaw is placed this far off the object's surface (only the upper jaw moves:
+    it pushes the object onto the fixed jaw as it closes); a pad laid exactly on the surface
+    lands on the object's top at the first centimetre of estimate error."""
+    pregrasp_offset: float = 0.10
+    """[m] back-off along the approach axis before the final advance."""
+    position_tolerance: float = 0.015
+    """[m] the arm has reached a waypoint when the measured EE is this close."""
+    rotation_tolerance: float = 0.12
+    """[rad]"""
+    close_steps: int = 3
+    ready_position: tuple = (0.30, 0.0, 0.22)
+    """[m] arm-base frame: where the gripper waits while the base approaches."""
+    ready_rpy: tuple = (0.0, 1.2, 0.0)
+    """[rad] pointing down and ahead: close to most top-down and tilted candidates."""
+    lift_height: float = 0.42
+    replan_distance: float = 0.03
+    """[m] re-plan when the estimated object moves this much."""
+    lost_patience: int = 40
+    """Steps to wait for a lost target before giving up and holding still."""
+    visible_height_fraction: float = 0.5
+    visible_depth_fraction: float = 0.5
+    max_retries: int = 2
+    w_quality: float = 0.3
+    w_top: float = 0.4
+    w_clear: float = 0.2
+    w_near: float = 0.1
+
+
+class ClassicalGraspPolicy:
+    """``act(obs) -> normalized 9-D action``; ``reset(obs, grasps, object_size)`` per episode."""
+
+    def __init__(self, estimator: str = "thm", config: ClassicalConfig | None = None, urdf_path=None):
+        if estimator not in CLASSICAL_ESTIMATORS:
+            raise ValueError(f"unknown estimator {estimator!r}; valid: {', '.join(CLASSICAL_ESTIMATORS)}")
+        self.estimator_name = estimator
+        self.cfg = config or ClassicalConfig()
+        self.estimator = None
+        if estimator != "oracle":
+            from perception import make_estimator
+
+            self.estimator = make_estimator(estimator)
+        from controllers import ArmKinematics, DLSArmIK
+
+        if urdf_path is None:
+            from ..robot import load_robot_description
+
+            urdf_path = load_robot_description().urdf_path
+        self.ik = DLSArmIK(ArmKinematics(urdf_path), lam=0.05)
+        self._q_home = np.array([0.0, 0.6, -0.9, 0.3, 0.0, 0.0])
+        self.phase = Phase.APPROACH
+        self.log: list[str] = []
+
+    # -- episode ---------------------------------------------------------------------------
+    def reset(self, obs: StepObservation, grasps, object_size) -> None:
+        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame."""
+        if self.estimator is not None:
+            self.estimator.reset()
+        self.grasps = grasps
+        self.size = np.asarray(object_size, float)
+        self.phase = Phase.APPROACH
+        self._resume = Phase.APPROACH
+        self._plan = None
+        self._plan_origin = None
+        self._yaw = 0.0
+        self._yaw_seen = False
+        self._counter = 0
+        self._lost = 0
+        self._retries = 0
+        self._q_arm = self._q_home.copy()
+        self.object_world = None
+        self.log = []
+
+    # -- perception ------------------------------------------------------------------------
+    def _estimate_object(self, obs: StepObservation):
+        """World 4×4 object pose hypothesis, or None when the target is lost."""
+        if self.estimator is None:
+            return obs.object_pose_world.copy()
+        observations = []
+        for name, frame in obs.views.items():
+            o = self.estimator.observe(frame, obs.time)
+            if o is not None and o.valid and o.point is not None:
+                o = o.with_point(obs.jitter(o.point, name))
+                self._update_yaw(frame)
+            observations.append(o)
+        est = self.estimator.update(observations, obs.time)
+        if not est.valid or est.position is None:
+            return None
+        p = np.asarray(est.position, float)
+        eye = obs.arm_base_world[:3, 3]
+        ray = p - eye
+        ray /= max(1e-9, np.linalg.norm(ray))
+        half = 0.5 * min(self.size[0], self.size[1])
+        origin = p.copy()
+        origin[:2] += self.cfg.visible_depth_fraction * half * ray[:2]
+        origin[2] -= self.cfg.visible_height_fraction * self.size[2]
+        T = np.eye(4)
+        T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
+        T[:3, 3] = origin
+        return T
+
+    def _update_yaw(self, frame) -> None:
+        """Principal horizontal axis of the back-projected mask points."""
+        mask = frame.mask
+        v, u = np.nonzero(mask)
+        if u.size < 12:
+            return
+        z = frame.depth[v, u]
+        ok = np.isfinite(z) & (z > 0)
+        if ok.sum() < 12:
+            return
+        u, v, z = u[ok], v[ok], z[ok]
+        K = frame.K
+        x = (u - K[0, 2]) / K[0, 0] * z
+        y = (v - K[1, 2]) / K[1, 1] * z
+        pts = (frame.T_world_camera[:3, :3] @ np.stack([x, y, z]) + frame.T_world_camera[:3, 3:4])[:2]
+        pts = pts - pts.mean(axis=1, keepdims=True)
+        cov = pts @ pts.T / pts.shape[1]
+        w, vec = np.linalg.eigh(cov)
+        if w[1] < 1.5 * max(w[0], 1e-12):
+            return  # no dominant axis (round footprint, or seen end-on): keep the last yaw
+        axis = vec[:, 1]
+        # the object's x axis is its long footprint axis in the library (size[0] >= size[1])
+        self._yaw = math.atan2(axis[1], axis[0])
+        self._yaw_seen = True
+
+    # -- planning --------------------------------------------------------------------------
+    def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray):
+        from ..grasps import grasp_point_pose
+
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        ee = obs.ee_pose_arm_base[:3, 3]
+        best = None
+        yaws = [0.0, math.pi] if self.estimator is not None else [0.0]
+        for dyaw in yaws:
+            Tz = np.eye(4)
+            Tz[:3, :3] = rpy_to_matrix(0.0, 0.0, dyaw)
+            T_ab_obj = T_ab_inv @ T_obj @ Tz
+            for i in range(len(self.grasps.widths)):
+                width = float(self.grasps.widths[i])
+                T_pinch = self.grasps.poses[i].copy()
+                T_pinch[:3, 3] -= self.cfg.fixed_jaw_clearance * T_pinch[:3, 2]  # gripper toward the fixed jaw
+                T_gp = T_ab_obj @ grasp_point_pose(T_pinch, width)
+                approach = T_gp[:3, 0]
+                top = max(0.0, -approach[2])
+                clear = min(1.0, (T_ab_obj @ self.grasps.poses[i])[2, 3] - T_ab_obj[2, 3])
+                clear = min(1.0, max(0.0, clear / 0.03))
+                near = math.exp(-np.linalg.norm(T_gp[:3, 3] - ee) / 0.3)
+                score = (self.cfg.w_quality * float(self.grasps.scores[i]) + self.cfg.w_top * top
+                         + self.cfg.w_clear * clear + self.cfg.w_near * near)
+                if best is not None and score <= best[0]:
+                    continue
+                q = self._reach(T_gp, self._q_arm)
+                if q is None:
+                    continue
+                pre = T_gp.copy()
+                pre[:3, 3] -= self.cfg.pregrasp_offset * approach
+                if self._reach(pre, q) is None:
+                    continue
+                T_w = obs.arm_base_world
+                best = (score, T_w @ T_gp, T_w @ pre, width, i)
+        return best
+
+    def _reach(self, T_goal, q0):
+        for seed in (q0, self._q_home):
+            q, hist = self.ik.solve(T_goal, seed, iters=60, tol=1e-3)
+            e = self.ik.error(q, T_goal)
+            if np.linalg.norm(e[:3]) < 0.01 and np.linalg.norm(e[3:]) < 0.1:
+                return q
+        return None
+
+    # -- acting ----------------------------------------------------------------------------
+    def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0):
+        """Action moving the accumulated goal toward a world pose (seen from the current base,
+        so that base drift after planning is compensated)."""
+        T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
+        u = np.zeros(9)
+        goal = obs.ee_goal
+        u[:3] = np.clip(T_target[:3, 3] - goal[:3], -ACTION_SCALE[:3], ACTION_SCALE[:3])
+        rpy_t = _closest_rpy(matrix_to_rpy(T_target[:3, :3]), goal[3:])
+        d = (rpy_t - goal[3:] + math.pi) % (2 * math.pi) - math.pi
+        u[3:6] = np.clip(d, -ACTION_SCALE[3:6], ACTION_SCALE[3:6])
+        u[6] = gripper
+        u[7], u[8] = v, omega
+        return normalize_action(u)
+
+    def _reached(self, obs: StepObservation, T_world_target: np.ndarray) -> bool:
+        T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
+        T = obs.ee_pose_arm_base
+        dp = np.linalg.norm(T[:3, 3] - T_target[:3, 3])
+        R = T[:3, :3].T @ T_target[:3, :3]
+        ang = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))
+        goal_dp = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
+        return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * 2 and ang < self.cfg.rotation_tolerance * 2
+
+    def _open_command(self) -> float:
+        """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
+        if self._plan is None:
+            return 0.5
+        # ROBOT-NOTES: open to about the width + 30 mm (+ the fixed jaw's clearance)
+        aperture = self._plan[3] + 0.03 + self.cfg.fixed_jaw_clearance
+        return float(np.clip((aperture - 0.03) / 0.067, 0.0, 1.0))
+
+    def act(self, obs: StepObservation) -> np.ndarray:
+        cfg = self.cfg
+        T_obj = self._estimate_object(obs)
+        holding_phase = self.phase in (Phase.CLOSE, Phase.LIFT, Phase.HOLD)
+        if T_obj is None and not holding_phase:
+            if self.phase != Phase.WAIT:
+                self._resume = self.phase
+                self.phase = Phase.WAIT
+                self.log.append(f"{obs.step}: target lost in {self._resume.value}: stop and wait")
+            self._lost += 1
+            g = self._open_command() if self._resume in (Phase.PREGRASP, Phase.GRASP) else 0.5
+            return normalize_action(np.array([0, 0, 0, 0, 0, 0, g, 0.0, 0.0]))
+        if self.phase == Phase.WAIT:
+            self.phase = self._resume
+            self._lost = 0
+            self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
+        if T_obj is not None and not holding_phase:
+            self.object_world = T_obj
+
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        if self.phase == Phase.APPROACH:
+            p = (T_ab_inv @ self.object_world)[:3, 3]
+            dist = math.hypot(p[0], p[1])
+            bearing = math.atan2(p[1], p[0])
+            err = dist - cfg.standoff
+            v = float(np.clip(cfg.k_v * err, -ACTION_SCALE[7], ACTION_SCALE[7]))
+            if abs(bearing) > 0.4:
+                v = min(v, 0.05)
+            omega = float(np.clip(cfg.k_omega * bearing, -ACTION_SCALE[8], ACTION_SCALE[8]))
+            if abs(err) < cfg.standoff_tolerance and abs(bearing) < cfg.heading_tolerance:
+                self.phase, self._counter = Phase.ALIGN, 0
+                self.log.append(f"{obs.step}: at standoff ({dist:.2f} m): align")
+                v = omega = 0.0
+            # meanwhile bring the gripper to a ready pose, pointing down and ahead (saves the
+            # ~25 steps the 0.06 rad/step rotation limit costs after stopping)
+            ready = obs.arm_base_world @ _pose(cfg.ready_position, cfg.ready_rpy)
+            a = self._toward(obs, ready, 0.5, v, omega)
+            return a
+
+        if self.phase == Phase.ALIGN:
+            self._counter += 1
+            settled = abs(obs.base_velocity[0]) < 0.03 and abs(obs.base_velocity[1]) < 0.05
+            if self._counter < 3 or (not settled and self._counter < 10):
+                return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
+            plan = self._plan_grasp(obs, self.object_world)
+            if plan is None:
+                # nothing reachable from here: step closer (or back) and try again
+                p = (T_ab_inv @ self.object_world)[:3, 3]
+                self.log.append(f"{obs.step}: no reachable candidate at {p[0]:.2f} m: re-approach")
+                self.cfg = _with(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
+                self.phase = Phase.APPROACH
+                return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
+            self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+            self.phase = Phase.PREGRASP
+            self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm)")
+
+        if self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
+            if np.linalg.norm(self.object_world[:3, 3] - self._plan_origin) > cfg.replan_distance:
+                plan = self._plan_grasp(obs, self.object_world)
+                if plan is not None:
+                    self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+                    self.log.append(f"{obs.step}: estimate moved: re-planned to candidate {plan[4]}")
+
+        g_open = self._open_command()
+        if self.phase == Phase.PREGRASP:
+            pre = self._plan[2]
+            if self._reached(obs, pre):
+                self.phase = Phase.GRASP
+            return self._toward(obs, pre, g_open)
+
+        if self.phase == Phase.GRASP:
+            target = self._plan[1]
+            if self._reached(obs, target):
+                self.phase, self._counter = Phase.CLOSE, 0
+            return self._toward(obs, target, g_open)
+
+        if self.phase == Phase.CLOSE:
+            self._counter += 1
+            fully_closed = abs(obs.gripper_q) < 0.02
+            if obs.gripper_holding or (self._counter >= cfg.close_steps and not fully_closed
+                                       and self._counter >= 2 * cfg.close_steps):
+                self.phase = Phase.LIFT
+                lift = self._plan[1].copy()
+                top = obs.arm_base_world[2, 3] + 0.6  # the goal's z clip in the arm-base frame
+                lift[2, 3] = min(top, lift[2, 3] + cfg.lift_height)
+                self._lift = lift
+                self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
+            elif self._counter >= cfg.close_steps and fully_closed:
+                if self._retries < cfg.max_retries:
+                    self._retries += 1
+                    self.phase = Phase.RETREAT
+                    self.log.append(f"{obs.step}: closed on nothing: retreat and re-plan")
+            return self._toward(obs, self._plan[1], -1.0)
+
+        if self.phase == Phase.RETREAT:
+            pre = self._plan[2]
+            if self._reached(obs, pre):
+                self.phase, self._counter = Phase.ALIGN, 2
+            return self._toward(obs, pre, g_open)
+
+        # LIFT and HOLD
+        if self.phase == Phase.LIFT and self._reached(obs, self._lift):
+            self.phase = Phase.HOLD
+        return self._toward(obs, self._lift, -1.0)
+
+
+def _pose(position, rpy) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rpy_to_matrix(*rpy)
+    T[:3, 3] = position
+    return T
+
+
+def _closest_rpy(rpy: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Of the two RPY triples of one rotation, the one nearest ``ref`` (avoids wrap-around)."""
+    r, p, y = rpy
+    alt = np.array([r + math.pi, math.pi - p, y + math.pi])
+    cands = [np.asarray(rpy, float), (alt + math.pi) % (2 * math.pi) - math.pi]
+
+    def dist(a):
+        return np.abs((a - ref + math.pi) % (2 * math.pi) - math.pi).sum()
+
+    return min(cands, key=dist)
+
+
+def _with(cfg: ClassicalConfig, **kw) -> ClassicalConfig:
+    from dataclasses import replace
+
+    return replace(cfg, **kw)
