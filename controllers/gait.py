@@ -105,23 +105,22 @@ class FootTarget:
     normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
 
-def swing_point(p0, p1, apex_z, s, T, apex_at=0.5, xy_delay=0.0):
+def swing_point(p0, p1, apex_z, s, T, apex_at=0.5, xy_delay=0.0, out=None):
     """Swing trajectory from lift-off ``p0`` to touchdown ``p1`` with apex height ``apex_z``
     (world z) at swing fraction ``apex_at``; the horizontal motion starts at ``xy_delay``.
 
     Returns position, velocity [m/s], acceleration [m/s²] at fraction ``s`` of a swing lasting
-    ``T`` seconds. Horizontal: minimum jerk; vertical: minimum jerk up to the apex, then down.
+    ``T`` seconds (written into ``out = (pos, vel, acc)`` when given). Horizontal: minimum
+    jerk; vertical: minimum jerk up to the apex, then down (zero vertical velocity there).
     """
-    p0 = np.asarray(p0, float)
-    p1 = np.asarray(p1, float)
-    pos, vel, acc = np.empty(3), np.zeros(3), np.zeros(3)
-    sx = (s - xy_delay) / (1.0 - xy_delay)
-    f, df, ddf = min_jerk(sx)
+    pos, vel, acc = out if out is not None else (np.empty(3), np.empty(3), np.empty(3))
+    f, df, ddf = min_jerk((s - xy_delay) / (1.0 - xy_delay))
     k = 1.0 / ((1.0 - xy_delay) * T)
-    d = p1[:2] - p0[:2]
-    pos[:2] = p0[:2] + d * f
-    vel[:2] = d * df * k
-    acc[:2] = d * ddf * k * k
+    for j in (0, 1):
+        d = p1[j] - p0[j]
+        pos[j] = p0[j] + d * f
+        vel[j] = d * df * k
+        acc[j] = d * ddf * k * k
     if s < apex_at:
         a, b, u, span = p0[2], apex_z, s / apex_at, apex_at * T
     else:
@@ -160,25 +159,35 @@ class FootholdPlanner:
 
     def plan(self, leg: int, base_xy, yaw: float, v_world_cmd, omega: float, v_world_meas, t_remaining: float,
              cfg: GaitConfig) -> np.ndarray:
-        c, s = math.cos(yaw), math.sin(yaw)
+        """Touchdown point (x, y, z) of ``leg`` [m, world]."""
+        p = self.plan_xy(leg, base_xy, yaw, v_world_cmd, omega, v_world_meas, t_remaining, cfg)
+        return np.array([p[0], p[1], self.foot_z(p[0], p[1])])
+
+    def plan_xy(self, leg: int, base_xy, yaw: float, v_world_cmd, omega: float, v_world_meas,
+                t_remaining: float, cfg: GaitConfig) -> np.ndarray:
+        """Horizontal touchdown point (see the class docstring); no terrain height query
+        unless ``edge_clearance`` is set."""
+        # scalar arithmetic: this runs for every swing leg on every tick
         yaw_td = yaw + omega * t_remaining
-        base_td = np.asarray(base_xy) + np.asarray(v_world_cmd) * t_remaining
+        vx, vy = float(v_world_cmd[0]), float(v_world_cmd[1])
         hx, hy = self.nominal_xy[leg]
         ct, st = math.cos(yaw_td), math.sin(yaw_td)
-        hip = base_td + np.array([ct * hx - st * hy, st * hx + ct * hy])
+        ox, oy = ct * hx - st * hy, st * hx + ct * hy
+        hipx = float(base_xy[0]) + vx * t_remaining + ox
+        hipy = float(base_xy[1]) + vy * t_remaining + oy
         # Raibert: half a stance of motion ahead, plus velocity feedback; yaw term: the hip's
         # tangential velocity from ω over half a stance.
         half = 0.5 * cfg.stance_time
-        yaw_vel = omega * np.array([-(st * hx + ct * hy), ct * hx - st * hy])
-        p = hip + (np.asarray(v_world_cmd) + yaw_vel) * half + cfg.raibert_gain * (np.asarray(v_world_meas) - v_world_cmd)
-        nom = hip
-        d = p - nom
-        n = float(np.hypot(*d))
+        k = cfg.raibert_gain
+        dx = (vx - omega * oy) * half + k * (float(v_world_meas[0]) - vx)
+        dy = (vy + omega * ox) * half + k * (float(v_world_meas[1]) - vy)
+        n = math.hypot(dx, dy)
         if n > cfg.max_step:
-            p = nom + d * (cfg.max_step / n)
+            dx, dy = dx * cfg.max_step / n, dy * cfg.max_step / n
+        p = np.array([hipx + dx, hipy + dy])
         if cfg.edge_clearance > 0.0:
-            p = self._away_from_edges(p, cfg.edge_clearance, np.array([c, s]))
-        return np.array([p[0], p[1], self.foot_z(p[0], p[1])])
+            p = self._away_from_edges(p, cfg.edge_clearance, np.array([math.cos(yaw), math.sin(yaw)]))
+        return p
 
     def _away_from_edges(self, p, clearance, fwd):
         """Slide a foothold along the heading until no height step lies within ``clearance``."""
@@ -209,9 +218,13 @@ class GaitScheduler:
         self.targets = [FootTarget() for _ in range(4)]
         self._liftoff = np.zeros((4, 3))
         self._latched = np.zeros((4, 3))
-        self._in_swing = np.zeros(4, dtype=bool)
+        self._in_swing = [False] * 4
         self._apex = np.zeros(4)
         self._td = np.zeros((4, 3))
+        self._fresh = [True] * 4
+        self._td_key = [(0.0, 0.0)] * 4
+        self._path_s = np.linspace(0.0, 1.0, 5)
+        self._v_world = np.zeros(2)
 
     def reset(self, base_xy, yaw: float, feet_world: np.ndarray) -> None:
         self.phase, self.trotting, self.v, self.omega = 0.02, False, 0.0, 0.0
@@ -221,7 +234,7 @@ class GaitScheduler:
             self._latched[i] = feet_world[i]
             self._latched[i, 2] = self.planner.foot_z(*feet_world[i, :2])
             self.targets[i] = FootTarget(True, self._latched[i].copy())
-        self._in_swing[:] = False
+        self._in_swing[:] = [False] * 4
 
     def leg_phase(self, leg: int) -> float:
         return (self.phase + self.cfg.offsets[leg]) % 1.0
@@ -233,8 +246,9 @@ class GaitScheduler:
     def update(self, v_cmd: float, omega_cmd: float, base_xy, yaw_meas: float, v_world_meas, feet_world: np.ndarray):
         cfg, dt = self.cfg, self.dt
         # velocity ramps
-        self.v += float(np.clip(v_cmd - self.v, -cfg.accel * dt, cfg.accel * dt))
-        self.omega += float(np.clip(omega_cmd - self.omega, -cfg.yaw_accel * dt, cfg.yaw_accel * dt))
+        a, b = cfg.accel * dt, cfg.yaw_accel * dt
+        self.v += min(a, max(-a, v_cmd - self.v))
+        self.omega += min(b, max(-b, omega_cmd - self.omega))
         moving = abs(v_cmd) > cfg.start_threshold or abs(omega_cmd) > cfg.start_threshold
         still = abs(self.v) < 0.02 and abs(self.omega) < 0.05
         # clock
@@ -251,42 +265,52 @@ class GaitScheduler:
             self.v, self.omega = (self.v, self.omega) if moving else (0.0, 0.0)
         # base reference: integrate the ramped command, leashed to the measured base
         c, s = math.cos(self.yaw_ref), math.sin(self.yaw_ref)
-        v_world = np.array([c * self.v, s * self.v])
-        self.base_ref += v_world * dt
+        v_world = self._v_world
+        v_world[0], v_world[1] = c * self.v, s * self.v
+        br = self.base_ref
+        br[0] += v_world[0] * dt
+        br[1] += v_world[1] * dt
         self.yaw_ref += self.omega * dt
-        d = self.base_ref - base_xy
-        n = float(np.hypot(*d))
+        bx, by = float(base_xy[0]), float(base_xy[1])
+        dx, dy = br[0] - bx, br[1] - by
+        n = math.hypot(dx, dy)
         if n > cfg.leash_pos:
-            self.base_ref = np.asarray(base_xy, float) + d * (cfg.leash_pos / n)
-        dy = (self.yaw_ref - yaw_meas + math.pi) % (2 * math.pi) - math.pi
-        if abs(dy) > cfg.leash_yaw:
-            self.yaw_ref = yaw_meas + math.copysign(cfg.leash_yaw, dy)
+            br[0], br[1] = bx + dx * cfg.leash_pos / n, by + dy * cfg.leash_pos / n
+        dyaw = (self.yaw_ref - yaw_meas + math.pi) % (2 * math.pi) - math.pi
+        if abs(dyaw) > cfg.leash_yaw:
+            self.yaw_ref = yaw_meas + math.copysign(cfg.leash_yaw, dyaw)
         # feet
         T_sw = cfg.swing_time
+        in_swing, fresh, key = self._in_swing, self._fresh, self._td_key
         for i in range(4):
             tgt = self.targets[i]
-            ph = self.leg_phase(i) if self.trotting else 0.0
-            swing = self.trotting and ph >= cfg.duty
-            if swing:
+            ph = (self.phase + cfg.offsets[i]) % 1.0 if self.trotting else 0.0
+            if self.trotting and ph >= cfg.duty:
                 s_sw = (ph - cfg.duty) / (1.0 - cfg.duty)
-                if not self._in_swing[i]:
-                    self._in_swing[i] = True
+                if not in_swing[i]:
+                    in_swing[i] = True
+                    fresh[i] = True
                     self._liftoff[i] = feet_world[i]
                 t_rem = (1.0 - s_sw) * T_sw
-                td = self.planner.plan(i, self.base_ref, self.yaw_ref, v_world, self.omega, v_world_meas, t_rem, cfg)
-                self._td[i] = td
-                apex = max(self._liftoff[i, 2], td[2], self._path_max(self._liftoff[i], td)) + cfg.step_height
-                p, v, a = swing_point(self._liftoff[i], td, apex, s_sw, T_sw, cfg.apex_at, cfg.xy_delay)
+                xy = self.planner.plan_xy(i, self.base_ref, self.yaw_ref, v_world, self.omega, v_world_meas, t_rem, cfg)
+                td = self._td[i]
+                td[0], td[1] = xy[0], xy[1]
+                # terrain queries are cached until the foothold moves by more than 5 mm
+                if fresh[i] or abs(xy[0] - key[i][0]) + abs(xy[1] - key[i][1]) > 0.005:
+                    fresh[i] = False
+                    key[i] = (float(xy[0]), float(xy[1]))
+                    td[2] = self.planner.foot_z(xy[0], xy[1])
+                    self._apex[i] = max(self._liftoff[i, 2], td[2], self._path_max(self._liftoff[i], td)) + cfg.step_height
+                swing_point(self._liftoff[i], td, self._apex[i], s_sw, T_sw, cfg.apex_at, cfg.xy_delay,
+                            out=(tgt.pos, tgt.vel, tgt.acc))
                 tgt.stance = False
-                tgt.pos[:], tgt.vel[:], tgt.acc[:] = p, v, a
-            else:
-                if self._in_swing[i]:
-                    # touchdown: latch the measured xy, z from the terrain (not the measured foot,
-                    # else the trunk creeps up)
-                    self._in_swing[i] = False
-                    x, y = feet_world[i, 0], feet_world[i, 1]
-                    self._latched[i] = (x, y, self.planner.foot_z(x, y))
-                    tgt.normal = self.surface_normal(x, y)
+            elif not tgt.stance or in_swing[i]:
+                # touchdown: latch the measured xy, z from the terrain (not the measured foot,
+                # else the trunk creeps up)
+                in_swing[i] = False
+                x, y = feet_world[i, 0], feet_world[i, 1]
+                self._latched[i] = (x, y, self.planner.foot_z(x, y))
+                tgt.normal = self.surface_normal(x, y)
                 tgt.stance = True
                 tgt.pos[:] = self._latched[i]
                 tgt.vel[:] = 0.0
@@ -295,8 +319,8 @@ class GaitScheduler:
 
     def _path_max(self, p0, p1) -> float:
         """Highest foot-sphere height along the straight swing path (5 samples)."""
-        xs = np.linspace(p0[0], p1[0], 5)
-        ys = np.linspace(p0[1], p1[1], 5)
+        xs = p0[0] + (p1[0] - p0[0]) * self._path_s
+        ys = p0[1] + (p1[1] - p0[1]) * self._path_s
         return float(np.max(self.planner.height(xs, ys))) + self.planner.r
 
     def surface_normal(self, x: float, y: float, h: float = 0.03) -> np.ndarray:

@@ -47,13 +47,16 @@ class RobotState:
 
     def check_finite(self) -> None:
         """Raise ``NonFiniteState`` naming every field that holds NaN or inf."""
+        total = (self.base_pos.sum() + self.base_quat.sum() + self.base_lin_vel.sum() + self.base_ang_vel.sum()
+                 + self.q.sum() + self.dq.sum() + self.t)
+        if np.isfinite(total):  # the fast path: one check of a sum (NaN/inf propagate)
+            return
         bad = [
             name
             for name in ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "dq")
             if not np.isfinite(getattr(self, name)).all()
         ]
-        if bad or not np.isfinite(self.t):
-            raise NonFiniteState(bad or ["t"])
+        raise NonFiniteState(bad or ["t"])
 
     def copy(self) -> "RobotState":
         out = RobotState(len(self.q), len(self.contacts))

@@ -226,6 +226,8 @@ class WholeBodyController:
         self._hips = np.array([nominal[i, :2] for i in range(4)])
         self._z_ref = None
         self._pitch_ref = 0.0
+        self._refs_key = None
+        self._refs_target = (0.0, 0.0)
         self._feet = np.zeros((4, 3))
         self._ab_vel = np.zeros(3)
         self._q_arm_des = model.q_stand[model.arm_idx].copy()
@@ -269,14 +271,20 @@ class WholeBodyController:
         return self._feet
 
     def _terrain_refs(self, state, yaw, first=False):
-        """Trunk height and pitch references from the terrain under the (nominal) hips."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        hx = state.base_pos[0] + c * self._hips[:, 0] - s * self._hips[:, 1]
-        hy = state.base_pos[1] + s * self._hips[:, 0] + c * self._hips[:, 1]
-        h = self.height(hx, hy)
-        z = float(np.mean(h)) + self.model.spec.stand_height
-        front, rear = 0.5 * (h[0] + h[1]), 0.5 * (h[2] + h[3])
-        pitch = -math.atan2(front - rear, self._hips[0, 0] - self._hips[2, 0])
+        """Trunk height and pitch references from the terrain under the (nominal) hips,
+        low-passed; the terrain is queried again only once the base has moved 1 cm / 0.02 rad."""
+        x, y = float(state.base_pos[0]), float(state.base_pos[1])
+        key = self._refs_key
+        if first or key is None or abs(x - key[0]) + abs(y - key[1]) > 0.01 or abs(yaw - key[2]) > 0.02:
+            c, s = math.cos(yaw), math.sin(yaw)
+            hx = x + c * self._hips[:, 0] - s * self._hips[:, 1]
+            hy = y + s * self._hips[:, 0] + c * self._hips[:, 1]
+            h = self.height(hx, hy)
+            front, rear = 0.5 * (h[0] + h[1]), 0.5 * (h[2] + h[3])
+            self._refs_target = (0.25 * float(h[0] + h[1] + h[2] + h[3]) + self.model.spec.stand_height,
+                                 -math.atan2(front - rear, self._hips[0, 0] - self._hips[2, 0]))
+            self._refs_key = (x, y, yaw)
+        z, pitch = self._refs_target
         if first or self._z_ref is None:
             self._z_ref, self._pitch_ref = z, pitch
         else:
@@ -321,8 +329,12 @@ class WholeBodyController:
             # arm-base velocity (yaw-only rotation) fed forward, low-passed (first-tick spikes)
             w = state.base_ang_vel
             r = p_ab - state.base_pos
-            p_w = p_ab + R_ab @ p_goal
-            v_ab = state.base_lin_vel + np.cross(w, r) + np.cross(np.array([0.0, 0.0, w[2]]), p_w - p_ab)
+            d = R_ab @ p_goal
+            p_w = p_ab + d
+            # v_link00 + ω_z ẑ × (p_target − p_link00), crosses written out (np.cross is slow)
+            v_ab = state.base_lin_vel + np.array([w[1] * r[2] - w[2] * r[1] - w[2] * d[1],
+                                                  w[2] * r[0] - w[0] * r[2] + w[2] * d[0],
+                                                  w[0] * r[1] - w[1] * r[0]])
             a = self.cfg.ee_ff_filter
             self._ab_vel += (1.0 - a) * (v_ab - self._ab_vel) if a > 0 else (v_ab - self._ab_vel)
             qp.ee_pos.target_world = p_w
