@@ -65,6 +65,10 @@ class WBCConfig:
     """a torque beyond ``limit·tolerance`` raises ``TorqueLimitExceeded``"""
     height_filter: float = 0.25
     """[s] time constant of the trunk height / pitch reference following the terrain"""
+    ee_integral: float = 3.0
+    """[1/s] integral gain of the end-effector pose error (0: off)"""
+    ee_integral_clamp: float = 0.04
+    """[m] (orientation: 5× this in rad) bound of the integral set-point shift"""
     ee_ff_filter: float = 0.5
     """low-pass factor per tick of the fed-forward arm-base velocity (0: none, first tick spikes)"""
 
@@ -231,6 +235,8 @@ class WholeBodyController:
         self._feet = np.zeros((4, 3))
         self._ab_vel = np.zeros(3)
         self._q_arm_des = model.q_stand[model.arm_idx].copy()
+        self._ee_int = np.zeros(3)
+        self._ee_int_rot = np.zeros(3)
         self._home_ee = None
         self.timing = {"qp_ms": 0.0, "step_ms": 0.0}
 
@@ -258,6 +264,8 @@ class WholeBodyController:
         self.gait.reset(state.base_pos[:2], yaw, feet)
         self._z_ref = None
         self._ab_vel[:] = 0.0
+        self._ee_int[:] = 0.0
+        self._ee_int_rot[:] = 0.0
         self._q_arm_des = state.q[m.arm_idx].copy()
         p, R = m.ee_in_arm_base()
         self._home_ee = (p.copy(), R.copy())
@@ -337,9 +345,27 @@ class WholeBodyController:
                                                   w[0] * r[1] - w[1] * r[0]])
             a = self.cfg.ee_ff_filter
             self._ab_vel += (1.0 - a) * (v_ab - self._ab_vel) if a > 0 else (v_ab - self._ab_vel)
+            R_target = R_ab @ R_goal
+            ki = self.cfg.ee_integral
+            if ki > 0.0:
+                # integral action as a set-point shift (world axes), for what the model lacks (a
+                # payload, friction): leaky, clamped, so a moving goal's lag barely winds it up
+                T_ee = m.frame_pose(m.spec.ee_frame)
+                e_p = p_w - T_ee[:3, 3]
+                Re = R_target @ T_ee[:3, :3].T
+                e_r = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+                dt, lk, cl = self.cfg.dt, 1.0 - self.cfg.dt * 0.2, self.cfg.ee_integral_clamp
+                self._ee_int = np.clip(lk * self._ee_int + ki * dt * e_p, -cl, cl)
+                self._ee_int_rot = np.clip(lk * self._ee_int_rot + ki * dt * e_r, -5 * cl, 5 * cl)
+                p_w = p_w + self._ee_int
+                th = float(np.linalg.norm(self._ee_int_rot))
+                if th > 1e-9:
+                    kx, ky, kz = self._ee_int_rot / th
+                    K = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
+                    R_target = (np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)) @ R_target
             qp.ee_pos.target_world = p_w
             qp.ee_pos.dtarget_world = self._ab_vel
-            qp.ee_ori.R_world_frame = R_ab @ R_goal
+            qp.ee_ori.R_world_frame = R_target
             qp.ee_ori.omega_world = np.array([0.0, 0.0, w[2]])
         else:
             # goal in the link00 frame (the arm-base frame tilted with the trunk's roll/pitch)
