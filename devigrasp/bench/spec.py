@@ -1,0 +1,258 @@
+"""The episode contract between the benchmark runner and the task: ``EpisodeSpec`` in,
+``EpisodeResult`` out, and the valid names that key an episode.
+
+An episode function has the signature ``run_episode(spec: EpisodeSpec) -> EpisodeResult``
+and is named by an import path string (``"devigrasp.task:run_episode"``), so worker
+processes and Ray tasks import it themselves. It must be deterministic in ``spec``: the same
+spec gives the same result whichever worker runs it (wall times aside).
+
+Seeding (documented here because tables depend on it):
+
+- ``EpisodeSpec.episode_seed`` is the first 63 bits of
+  ``sha256("devigrasp-bench/v1|{terrain}|{objects}|{seed}|{index}")``. Policy and level are
+  left out on purpose: every policy and degradation level meets the same scenes (table
+  height, object pose, robot start) for the same (terrain, objects, seed, index), a paired
+  comparison with less variance between the rows of a table. Draw everything from it, e.g.
+  ``np.random.default_rng(spec.episode_seed)`` or ``SeedSequence([spec.episode_seed, ...])``;
+  reduce it modulo 2**32 where a library demands a 32-bit seed.
+- The object of an episode is ``objects[perm[index % n]]``, where ``perm`` is a permutation
+  of the object set's ``n`` objects drawn from ``sha256("devigrasp-bench/v1/objects|{objects}|{seed}")``.
+  Every run of ``n`` consecutive indices meets each object once; the permutation changes
+  with the seed, so with ``N`` not a multiple of ``n`` the extra episodes fall on different
+  objects for different seeds. It is the same for every policy, level and terrain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_EPISODE_FN = "devigrasp.task:run_episode"
+"""Import path of the real episode function (``module:function``)."""
+
+DEFAULT_MAX_STEPS = 150
+"""Episode limit in high-level steps (DESIGN §3)."""
+
+CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm")
+"""The classical grasp policy fed by each estimator (DESIGN §7)."""
+
+LEARNED_POLICIES = ("teacher", "student")
+"""Learned policies; ``student-<variant>`` names the student's ablation variants."""
+
+OBJECT_SETS = ("seen", "unseen")
+OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
+_FALLBACK_LEVELS = ("none", "easy", "medium", "difficult", "hard")
+_VARIANT = re.compile(r"^student-[a-z0-9][a-z0-9_+.-]*$")
+_SEED_TAG = "devigrasp-bench/v1"
+
+
+class BenchError(Exception):
+    """Root of the benchmark's errors."""
+
+
+class BenchConfigError(BenchError, ValueError):
+    """A bad benchmark setting. The message lists the valid choices."""
+
+
+class EpisodeFunctionError(BenchError):
+    """The episode function cannot be imported or is not callable."""
+
+
+# ------------------------------------------------------------------------------- valid names
+
+
+def valid_levels() -> tuple[str, ...]:
+    """Degradation levels, from ``perception.LEVELS`` (the literal DESIGN §5 list if it fails)."""
+    try:
+        from perception import LEVELS  # noqa: PLC0415 - heavy and optional at import time
+        return tuple(LEVELS)
+    except Exception:  # noqa: BLE001 - the perception package may be mid-edit or absent
+        return _FALLBACK_LEVELS
+
+
+def valid_terrains() -> tuple[str, ...]:
+    """Terrain names, from ``devigrasp.world.TERRAINS``."""
+    from ..world.terrain import TERRAINS  # noqa: PLC0415
+
+    return tuple(TERRAINS)
+
+
+def is_learned(policy: str) -> bool:
+    """``teacher``, ``student`` and ``student-<variant>`` load a checkpoint."""
+    return policy in LEARNED_POLICIES or bool(_VARIANT.match(policy))
+
+
+def check_policy(policy: str) -> str:
+    if policy in CLASSICAL_POLICIES or is_learned(policy):
+        return policy
+    raise BenchConfigError(
+        f"unknown policy {policy!r}; valid policies: {', '.join(CLASSICAL_POLICIES + LEARNED_POLICIES)}, "
+        "or student-<variant> (learned ones need --checkpoint)")
+
+
+def check_choice(kind: str, value: str, valid: tuple[str, ...]) -> str:
+    if value not in valid:
+        raise BenchConfigError(f"unknown {kind} {value!r}; valid {kind}s: {', '.join(valid)}")
+    return value
+
+
+# ----------------------------------------------------------------------------------- objects
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    """One object of an object set: ``name`` is what ``EpisodeSpec.object`` carries (a
+    library name, or an absolute file path for user files)."""
+
+    name: str
+    category: str
+    split: str
+
+
+def canonical_objects(objects: str | os.PathLike) -> str:
+    """``seen``/``unseen`` as they are; a path made absolute (it is part of the episode key)."""
+    text = os.fspath(objects)
+    if text in OBJECT_SETS:
+        return text
+    path = Path(text).expanduser()
+    if not path.exists():
+        raise BenchConfigError(
+            f"object set {text!r} is neither {' nor '.join(OBJECT_SETS)} nor an existing path; valid: "
+            f"{', '.join(OBJECT_SETS)}, a {'/'.join(OBJECT_SUFFIXES)} file, or a directory of them")
+    text = str(path.resolve())
+    if "|" in text:
+        raise BenchConfigError(f"object path {text!r} contains '|', which episode keys use as separator")
+    return text
+
+
+def object_entries(objects: str) -> tuple[ObjectEntry, ...]:
+    """The objects of a canonical object set, in a stable order (library order, or sorted files)."""
+    if objects in OBJECT_SETS:
+        from ..world.objects import object_library  # noqa: PLC0415
+
+        return tuple(ObjectEntry(s.name, s.category, s.split) for s in object_library(objects))
+    path = Path(objects)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in OBJECT_SUFFIXES)
+        if not files:
+            raise BenchConfigError(f"object directory {path} holds no {'/'.join(OBJECT_SUFFIXES)} files")
+    elif path.suffix.lower() in OBJECT_SUFFIXES:
+        files = [path]
+    else:
+        raise BenchConfigError(f"unsupported object file {path}: expected one of {', '.join(OBJECT_SUFFIXES)} "
+                               "or a directory of them")
+    return tuple(ObjectEntry(str(p), "user", "user") for p in files)
+
+
+def check_user_objects(entries: tuple[ObjectEntry, ...]) -> None:
+    """Prepare user files with ``resolve_object`` so a bad mesh fails before any episode."""
+    from ..world.objects import ObjectError, resolve_object  # noqa: PLC0415
+
+    for e in entries:
+        if e.category == "user":
+            try:
+                resolve_object(e.name)
+            except ObjectError as exc:
+                raise BenchConfigError(str(exc)) from exc
+
+
+def _hash63(text: str) -> int:
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "big") >> 1
+
+
+def episode_seed(terrain: str, objects: str, seed: int, index: int) -> int:
+    """The episode's seed, in [0, 2**63); see the module docstring for what it leaves out."""
+    return _hash63(f"{_SEED_TAG}|{terrain}|{objects}|{seed}|{index}")
+
+
+def object_order(n: int, objects: str, seed: int) -> np.ndarray:
+    """The permutation of an object set's ``n`` objects that episode indices cycle through."""
+    return np.random.default_rng(_hash63(f"{_SEED_TAG}/objects|{objects}|{seed}")).permutation(n)
+
+
+# ----------------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One benchmark episode, everything the episode function needs.
+
+    policy, level, terrain: names as validated by the runner. objects: ``"seen"``,
+    ``"unseen"`` or an absolute path (file or directory). object: this episode's object, a
+    library name or an absolute file path (give it to ``resolve_object``). seed, index: the
+    user's seed and the episode's index within its (policy, level, terrain, objects, seed)
+    cell. episode_seed: derived from the key (module docstring). max_steps: the limit in
+    high-level steps. checkpoint: the learned policy's checkpoint, else ``None``.
+    video_path: write the episode's video there when set.
+    """
+
+    policy: str
+    level: str
+    terrain: str
+    objects: str
+    object: str
+    seed: int
+    index: int
+    episode_seed: int
+    max_steps: int = DEFAULT_MAX_STEPS
+    checkpoint: str | None = None
+    video_path: str | None = None
+
+    @property
+    def key(self) -> str:
+        return episode_key(self.policy, self.level, self.terrain, self.objects, self.seed, self.index)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def episode_key(policy: str, level: str, terrain: str, objects: str, seed: int, index: int) -> str:
+    """``policy|level|terrain|objects|seed|index``: the identity of an episode in a results folder."""
+    return f"{policy}|{level}|{terrain}|{objects}|{int(seed)}|{int(index)}"
+
+
+@dataclass
+class EpisodeResult:
+    """What an episode function returns.
+
+    success: the DESIGN §4 success test held. steps: high-level steps taken (≤ max_steps).
+    failure_reason: ``None`` on success, else a short snake_case word (``timeout``,
+    ``fell``, ``object_fallen``, ``qp_failure`` …). as_l1: the episode's mean L1 change of
+    consecutive normalized actions (``metrics.as_l1``); left ``None`` it is computed from
+    ``actions`` when those are given. actions: (T, 9) normalized actions, optional and not
+    stored in ``episodes.jsonl``. object, category, split: filled from the spec's object set
+    when left ``None``. wall_time_s: the episode's own wall time [s] (the runner measures
+    it when left ``None``). timings: optional per-part wall times [s], e.g.
+    ``{"physics": 3.1, "perception": 0.4}``. extra: any other JSON-able per-episode data.
+    """
+
+    success: bool
+    steps: int
+    failure_reason: str | None = None
+    as_l1: float | None = None
+    actions: np.ndarray | None = field(default=None, repr=False)
+    object: str | None = None
+    category: str | None = None
+    split: str | None = None
+    wall_time_s: float | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.as_l1 is None and self.actions is not None:
+            from .metrics import as_l1  # noqa: PLC0415
+
+            self.as_l1 = as_l1(self.actions)
+        if self.as_l1 is not None and not math.isfinite(self.as_l1):
+            raise ValueError(f"non-finite AS-L1 {self.as_l1}")
+        if self.success and self.failure_reason is not None:
+            raise ValueError(f"a successful episode has failure_reason {self.failure_reason!r}")
+        if self.steps < 0:
+            raise ValueError(f"negative step count {self.steps}")

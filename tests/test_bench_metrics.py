@@ -1,0 +1,69 @@
+"""DeViGrasp-Bench metrics (DESIGN §6) on hand-computed episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from devigrasp.bench import SUMMARY_FIELDS, EpisodeResult, aggregate, as_l1, summarize
+
+
+def rec(success, steps, as_l1=0.5, error=False, policy="thm", level="easy", terrain="flat", objects="seen"):
+    return {"policy": policy, "level": level, "terrain": terrain, "objects": objects, "success": success,
+            "steps": steps, "as_l1": None if error else as_l1, "error": error}
+
+
+def test_as_l1_by_hand():
+    # |1-0| + |0-0| = 1, then |1-1| + |-1-0| = 1  ->  mean 1.0
+    assert as_l1([[0.0, 0.0], [1.0, 0.0], [1.0, -1.0]]) == pytest.approx(1.0)
+    # 9-D: one change of 0.1 on every axis (0.9), then none (0.0) -> 0.45
+    a = np.zeros((3, 9))
+    a[1:] = 0.1
+    assert as_l1(a) == pytest.approx(0.45)
+    assert as_l1([0.5, -0.5, 0.5]) == pytest.approx(1.0)  # 1-D: T scalar actions
+
+
+def test_as_l1_is_zero_without_two_actions_and_refuses_bad_input():
+    assert as_l1(np.zeros((0, 9))) == 0.0
+    assert as_l1(np.ones((1, 9))) == 0.0
+    with pytest.raises(ValueError, match="NaN"):
+        as_l1([[0.0], [np.nan]])
+    with pytest.raises(ValueError, match="shape"):
+        as_l1(np.zeros((2, 2, 2)))
+
+
+def test_aggregate_by_hand():
+    records = [rec(True, 40, 0.2), rec(True, 60, 0.4), rec(False, 150, 0.6), rec(False, 0, error=True)]
+    agg = aggregate(records)
+    assert agg["episodes"] == 4 and agg["errors"] == 1
+    assert agg["SR"] == pytest.approx(50.0)              # 2 of 4; the errored one is a failure
+    assert agg["AES"] == pytest.approx((40 + 60 + 150) / 3)  # errored episode: length unknown
+    assert agg["ASTS"] == pytest.approx(50.0)
+    assert agg["AS_L1"] == pytest.approx(0.4)
+
+
+def test_aggregate_without_success_or_episodes():
+    agg = aggregate([rec(False, 150), rec(False, 90)])
+    assert agg["SR"] == 0.0 and agg["ASTS"] is None and agg["AES"] == pytest.approx(120.0)
+    assert aggregate([])["SR"] is None
+    assert aggregate([rec(False, 0, error=True)])["AES"] is None
+
+
+def test_summarize_rows_cells_and_order():
+    records = [rec(True, 50, level="hard"), rec(False, 150, level="easy"), rec(True, 30, level="easy"),
+               rec(True, 70, policy="raw", level="easy")]
+    rows = summarize(records, {"policy": ["raw", "thm"], "level": ["easy", "hard"]})
+    assert [tuple(r) for r in rows] == [SUMMARY_FIELDS] * 3
+    assert [(r["policy"], r["level"]) for r in rows] == [("raw", "easy"), ("thm", "easy"), ("thm", "hard")]
+    thm_easy = rows[1]
+    assert thm_easy["episodes"] == 2 and thm_easy["SR"] == 50.0 and thm_easy["AES"] == 90.0
+    assert thm_easy["ASTS"] == 30.0
+
+
+def test_episode_result_computes_and_checks_as_l1():
+    res = EpisodeResult(success=False, steps=3, failure_reason="fell", actions=np.array([[0.0], [1.0], [0.0]]))
+    assert res.as_l1 == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        EpisodeResult(success=False, steps=3, failure_reason="nan", as_l1=float("nan"))
+    with pytest.raises(ValueError, match="failure_reason"):
+        EpisodeResult(success=True, steps=3, failure_reason="fell")
