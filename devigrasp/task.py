@@ -220,6 +220,8 @@ class GraspTask:
         if object_name is not None and object_name != self.config.object:
             self.config = replace(self.config, object=object_name)
         layout = self.world.reset(seed, object_name=self.config.object)
+        if self.bridge.robot_id != self.world.robot_id:  # the world reloaded the robot
+            self.bridge = ControlBridge(self.world.client, self.world.robot_id, self.model)
         self.episode_seed = int(seed)
         self.degrader = Degrader(get_level(self.config.level), seed=int(seed))
         self.step_index = 0
@@ -229,6 +231,7 @@ class GraspTask:
             self.timings[k] = 0.0
         self.bridge.faults.clear()
         self.bridge.safe = type(self.bridge.safe)(self.model.n_joints)
+        self.controller = WholeBodyController(self.model, arm=self.config.arm, height=self._height)
         state = self.bridge.read(0.0)
         self.controller.reset(state)
         # settle into the controller's stance before the first command (0.3 s, not counted)
@@ -346,3 +349,11 @@ class GraspTask:
         if obs.object_pose_world[2, 3] < self._table_top - self.config.object_fall_margin:
             return "object_fell"
         return None
+
+
+def run_episode(spec):
+    """The benchmark's episode function (``devigrasp bench`` calls it by this import path):
+    ``devigrasp.bench.spec.EpisodeSpec`` → ``EpisodeResult``. See ``devigrasp.episode``."""
+    from .episode import run_episode as _run
+
+    return _run(spec)

@@ -94,8 +94,10 @@ class ClassicalConfig:
     lift_height: float = 0.42
     replan_distance: float = 0.03
     """[m] re-plan when the estimated object moves this much."""
-    lost_patience: int = 40
-    """Steps to wait for a lost target before giving up and holding still."""
+    max_estimate_age: int = 8
+    """An estimate not refreshed by a measurement for more steps than this counts as lost
+    (1.3 s): short holds are what THM and the filters are for; acting longer on a stale
+    estimate would be charging on."""
     visible_height_fraction: float = 0.5
     visible_depth_fraction: float = 0.5
     max_retries: int = 2
@@ -147,6 +149,7 @@ class ClassicalGraspPolicy:
         self._retries = 0
         self._q_arm = self._q_home.copy()
         self.object_world = None
+        self.last_estimate = None
         self.log = []
 
     # -- perception ------------------------------------------------------------------------
@@ -162,7 +165,8 @@ class ClassicalGraspPolicy:
                 self._update_yaw(frame)
             observations.append(o)
         est = self.estimator.update(observations, obs.time)
-        if not est.valid or est.position is None:
+        self.last_estimate = est
+        if not est.valid or est.position is None or est.age > self.cfg.max_estimate_age:
             return None
         p = np.asarray(est.position, float)
         eye = obs.arm_base_world[:3, 3]
@@ -246,6 +250,30 @@ class ClassicalGraspPolicy:
             if np.linalg.norm(e[:3]) < 0.01 and np.linalg.norm(e[3:]) < 0.1:
                 return q
         return None
+
+    def _lift_pose(self, obs: StepObservation) -> np.ndarray:
+        """A reachable world pose ``lift_height`` above the grasp.
+
+        Lifting a top-down grasp straight up runs joint 4 into its ±1.52 rad limit within
+        ~0.15 m; tilting the approach axis (a rotation about the grasp frame's y axis) and
+        drawing the hand in keeps the lift inside the Z1's workspace. The first reachable of
+        a small set (least tilt first) wins; without one, the straight lift is kept.
+        """
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        G = T_ab_inv @ self._plan[1]
+        z = min(0.55, G[2, 3] + self.cfg.lift_height)
+        y_axis = G[:3, 1]
+        for tilt in (0.0, 0.4, -0.4, 0.8, -0.8, 1.2, -1.2):
+            R = _axis_angle(y_axis, tilt) @ G[:3, :3]
+            for x in (G[0, 3], 0.40, 0.33, 0.26):
+                T = np.eye(4)
+                T[:3, :3] = R
+                T[:3, 3] = [x, G[1, 3], z]
+                if self._reach(T, self._q_home) is not None:
+                    return obs.arm_base_world @ T
+        T = G.copy()
+        T[2, 3] = z
+        return obs.arm_base_world @ T
 
     # -- acting ----------------------------------------------------------------------------
     def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0):
@@ -361,10 +389,7 @@ class ClassicalGraspPolicy:
             if obs.gripper_holding or (self._counter >= cfg.close_steps and not fully_closed
                                        and self._counter >= 2 * cfg.close_steps):
                 self.phase = Phase.LIFT
-                lift = self._plan[1].copy()
-                top = obs.arm_base_world[2, 3] + 0.6  # the goal's z clip in the arm-base frame
-                lift[2, 3] = min(top, lift[2, 3] + cfg.lift_height)
-                self._lift = lift
+                self._lift = self._lift_pose(obs)
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
@@ -383,6 +408,13 @@ class ClassicalGraspPolicy:
         if self.phase == Phase.LIFT and self._reached(obs, self._lift):
             self.phase = Phase.HOLD
         return self._toward(obs, self._lift, -1.0)
+
+
+def _axis_angle(axis, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` [rad] about a unit ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
 
 
 def _pose(position, rpy) -> np.ndarray:

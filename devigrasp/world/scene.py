@@ -14,9 +14,11 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
 - the object rests on the top at x ± 0.15, y ± 0.1 from its centre, yaw U[-π, π];
 - the robot starts at x = 0, y ± 0.2 m, yaw ± 0.16 rad, in the stand pose with the arm home.
 
-``reset`` rebuilds only what changed: the robot is loaded once and re-posed; the terrain is
-rebuilt only for ``rough`` (new heights per seed) or a new config; the table and object are
-replaced.
+``reset`` rebuilds only what changed: the robot is re-posed, and reloaded (~0.1 s) only
+once it has been simulated, because PyBullet's contact cache would otherwise warm-start the
+new episode with the last one's impulses (the same seed must give the same episode bit for
+bit); the terrain is rebuilt only for ``rough`` (new heights per seed) or a new config; the
+table and object are replaced.
 """
 
 from __future__ import annotations
@@ -121,23 +123,8 @@ class World:
             numSolverIterations=self.config.solver_iterations, physicsClientId=c,
         )
         self.plane_id = self._make_plane()
-        self.robot_id = pb.loadURDF(
-            str(self.robot.urdf_path), [0, 0, 1.0], flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
-        )
         self._handles = _Handles()
-        for i in range(pb.getNumJoints(self.robot_id, physicsClientId=c)):
-            info = pb.getJointInfo(self.robot_id, i, physicsClientId=c)
-            self._handles.joint_index[info[1].decode()] = i
-            self._handles.link_index[info[12].decode()] = i
-            pb.changeDynamics(self.robot_id, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
-                              physicsClientId=c)
-            if info[2] == pb.JOINT_REVOLUTE:  # disable the default velocity motors: torque control
-                pb.setJointMotorControl2(self.robot_id, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
-        for foot in self.robot.foot_frames:
-            pb.changeDynamics(self.robot_id, self.link_index(foot), lateralFriction=0.8, physicsClientId=c)
-        for link in ("gripperStator", "gripperMover"):
-            pb.changeDynamics(self.robot_id, self.link_index(link), lateralFriction=1.2,
-                              spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+        self.robot_id = self._load_robot()
         self.actuated = [self.joint_index(n) for n in self.robot.actuated_joints]
         self.terrain: Terrain | None = None
         self.table_id: int | None = None
@@ -145,6 +132,28 @@ class World:
         self.layout: EpisodeLayout | None = None
         self.time = 0.0
         self._object_spec = None
+
+    def _load_robot(self) -> int:
+        """Load the prepared B1 + Z1 for torque control (default motors off, no joint damping)."""
+        c = self.client
+        robot_id = pb.loadURDF(
+            str(self.robot.urdf_path), [0, 0, 1.0], flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
+        )
+        for i in range(pb.getNumJoints(robot_id, physicsClientId=c)):
+            info = pb.getJointInfo(robot_id, i, physicsClientId=c)
+            self._handles.joint_index[info[1].decode()] = i
+            self._handles.link_index[info[12].decode()] = i
+            pb.changeDynamics(robot_id, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
+                              physicsClientId=c)
+            if info[2] == pb.JOINT_REVOLUTE:  # disable the default velocity motors: torque control
+                pb.setJointMotorControl2(robot_id, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
+        for foot in self.robot.foot_frames:
+            pb.changeDynamics(robot_id, self._handles.link_index[foot], lateralFriction=0.8, physicsClientId=c)
+        for link in ("gripperStator", "gripperMover"):
+            pb.changeDynamics(robot_id, self._handles.link_index[link], lateralFriction=1.2,
+                              spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+        self._stepped = False
+        return robot_id
 
     # -- handles ----------------------------------------------------------------------------
     def joint_index(self, name: str) -> int:
@@ -221,7 +230,12 @@ class World:
         self.object = load_object(c, spec, (ox, oy, top_z), oyaw)
         self._object_spec = spec
 
-        # Robot
+        # Robot. Once it has been simulated, PyBullet's contact cache (warm-started impulses)
+        # would carry the last episode into this one: reload it (~0.1 s) so that the same seed
+        # gives the same episode bit for bit, whatever ran before.
+        if self._stepped:
+            pb.removeBody(self.robot_id, physicsClientId=c)
+            self.robot_id = self._load_robot()
         ry = float(layout_rng.uniform(-cfg.start_lateral, cfg.start_lateral))
         ryaw = float(layout_rng.uniform(-cfg.start_yaw, cfg.start_yaw))
         rz = self._standing_height(0.0, ry, ryaw) + cfg.start_clearance
@@ -260,6 +274,7 @@ class World:
             pb.setJointMotorControlArray(self.robot_id, self.actuated, pb.TORQUE_CONTROL,
                                          forces=np.asarray(torques, float).tolist(), physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
+        self._stepped = True
         self.time += self.config.control_dt
 
     # -- observation ------------------------------------------------------------------------

@@ -1,0 +1,125 @@
+"""The grasp task, the classical policy and the Gymnasium env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from devigrasp.task import ACTION_SCALE, GraspTask, TaskConfig, TaskError, denormalize_action, normalize_action
+
+
+@pytest.fixture(scope="module")
+def task():
+    t = GraspTask(TaskConfig(level="difficult", object="box_cube_050"))
+    yield t
+    t.close()
+
+
+def test_action_normalization_round_trip_and_bounds():
+    u = np.array([0.01, -0.03, 0.0, 0.05, -0.1, 0.0, 0.5, 0.3, -0.3])
+    a = normalize_action(u)
+    assert np.all(np.abs(a) <= 1)
+    np.testing.assert_allclose(denormalize_action(a), np.clip(u, -ACTION_SCALE, ACTION_SCALE))
+
+
+def test_goal_integrates_the_command_and_stays_in_the_box(task):
+    obs = task.reset(0)
+    g0 = obs.ee_goal.copy()
+    a = np.zeros(9)
+    a[0] = 1.0  # +0.02 m along x per step
+    a[6] = 0.5
+    for _ in range(3):
+        res = task.step(a)
+    np.testing.assert_allclose(res.observation.ee_goal[0], g0[0] + 0.06, atol=1e-9)
+    a[:] = 0
+    a[2] = 1.0
+    for _ in range(40):
+        res = task.step(a)
+    assert res.observation.ee_goal[2] == pytest.approx(0.6)  # clipped to the arm-base box
+
+
+def test_bad_actions_and_levels_are_rejected(task):
+    task.reset(1)
+    with pytest.raises(TaskError, match="9 finite"):
+        task.step(np.zeros(8))
+    with pytest.raises(TaskError, match="9 finite"):
+        task.step(np.full(9, np.nan))
+    with pytest.raises(TaskError, match="none, easy, medium, difficult, hard"):
+        TaskConfig(level="extreme")
+
+
+def test_short_seeded_episode_is_bit_for_bit_reproducible(task):
+    from devigrasp.policies import ClassicalGraspPolicy
+    from devigrasp.grasps import grasps_for
+
+    def roll(seed):
+        obs = task.reset(seed)
+        pol = ClassicalGraspPolicy("thm")
+        pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+        acts, masks = [], []
+        for _ in range(6):
+            a = pol.act(obs)
+            acts.append(a)
+            obs = task.step(a).observation
+            masks.append(obs.views["forward"].mask.copy())
+        return np.array(acts), np.array(masks), obs.base_pose_world.copy()
+
+    a1, m1, b1 = roll(3)
+    a2, m2, b2 = roll(3)
+    assert np.array_equal(a1, a2) and np.array_equal(m1, m2) and np.array_equal(b1, b2)
+    a3, _, _ = roll(4)
+    assert not np.array_equal(a1, a3)
+
+
+def test_lost_target_makes_the_policy_stop(task):
+    """After a few steps with the target in view, every view goes blank: within the estimate's
+    age limit the policy stops the base and the arm instead of walking on toward a stale goal."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+
+    obs = task.reset(5)
+    pol = ClassicalGraspPolicy("thm")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    for _ in range(4):
+        a = pol.act(obs)
+        obs = task.step(a).observation
+    assert pol.phase == Phase.APPROACH and abs(a[7]) > 0.1, "it should be walking toward the target"
+    for view in obs.views.values():
+        view.mask[:] = False
+    actions = []
+    for _ in range(pol.cfg.max_estimate_age + 3):
+        blank = obs
+        a = pol.act(blank)
+        actions.append(a)
+    last = actions[-1]
+    assert pol.phase == Phase.WAIT
+    assert last[7] == 0 and last[8] == 0 and np.all(last[:6] == 0)
+
+
+def test_check_env_passes():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import devigrasp.env  # noqa: F401  (registers the id)
+
+    env = gym.make("devigrasp/DeViGrasp-v0", level="easy", objects="box_cube_050", n_grasps=16)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+        obs, info = env.reset(seed=0)
+        assert obs["grasp_mask"].sum() > 0
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        assert np.isfinite(r) and set(obs) == set(env.observation_space.spaces)
+    finally:
+        env.close()
+
+
+def test_grasp_demo_smoke(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    demo = Path(__file__).resolve().parents[1] / "examples" / "grasp_demo.py"
+    out = subprocess.run([sys.executable, str(demo), "--steps", "4", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "steps" in out.stdout and list(tmp_path.glob("*.mp4"))
