@@ -18,6 +18,8 @@ COMMANDS = {
     "scene": ("devigrasp.commands:scene", "build one scene and write overview, mask and depth PNGs"),
     "perf": ("devigrasp.perf", "micro-benchmarks of the hot paths (medians) as JSON"),
     "control-check": ("devigrasp.control_check", "whole-body controller scenarios in PyBullet"),
+    "bench": ("devigrasp.bench.cli:bench", "run DeViGrasp-Bench episodes (resumable) and write the tables"),
+    "report": ("devigrasp.bench.cli:report", "summary, tables and plots of a bench results folder"),
 }
 
 

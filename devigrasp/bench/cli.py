@@ -1,0 +1,117 @@
+"""``devigrasp bench`` and ``devigrasp report``: namespaces with ``add_arguments(parser)`` and
+``main(args) -> int`` wired by ``devigrasp.cli``. Nothing here parses ``sys.argv``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import types
+from pathlib import Path
+
+from .spec import (
+    CLASSICAL_POLICIES,
+    DEFAULT_EPISODE_FN,
+    DEFAULT_MAX_STEPS,
+    LEARNED_POLICIES,
+    BenchConfigError,
+    BenchError,
+    is_learned,
+)
+
+
+def parse_checkpoints(value: str | None, policies: list[str]) -> dict[str, str]:
+    """``PATH`` (every learned policy of the run) or ``policy=PATH[,policy=PATH…]``."""
+    if not value:
+        return {}
+    if "=" not in value:
+        return {p: value for p in policies if is_learned(p)}
+    out = {}
+    for item in value.split(","):
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise BenchConfigError(f"--checkpoint takes PATH or POLICY=PATH[,POLICY=PATH…], got {item!r}")
+        out[name.strip()] = path.strip()
+    return out
+
+
+def _csv(value: str) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()]
+
+
+# ---------------------------------------------------------------------------- devigrasp bench
+
+
+def _bench_add(parser: argparse.ArgumentParser) -> None:
+    from .spec import _FALLBACK_LEVELS, valid_terrains  # noqa: PLC0415 - perception is slow to import
+
+    policies = ", ".join(CLASSICAL_POLICIES + LEARNED_POLICIES) + ", student-<variant>"
+    g = parser.add_argument_group("episodes (one per policy × level × terrain × seed × index)")
+    g.add_argument("--policy", type=_csv, default=["thm"], metavar="P[,P…]", help=f"{policies} (default thm)")
+    g.add_argument("--level", type=_csv, default=["difficult"], metavar="L[,L…]",
+                   help=f"{', '.join(_FALLBACK_LEVELS)} (default difficult)")
+    g.add_argument("--terrain", type=_csv, default=["flat"], metavar="T[,T…]",
+                   help=f"{', '.join(valid_terrains())} (default flat)")
+    g.add_argument("--objects", default="seen", metavar="seen|unseen|PATH",
+                   help="library split, or a .urdf/.obj/.stl file or a directory of them (default seen)")
+    g.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes per cell and seed (default 10)")
+    g.add_argument("--seeds", type=_csv, default=["0"], metavar="S[,S…]", help="seeds (default 0)")
+    g.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS,
+                   help=f"episode limit in high-level steps (default {DEFAULT_MAX_STEPS})")
+    g.add_argument("--checkpoint", metavar="PATH|P=PATH[,…]", help="checkpoint of the learned policies")
+    g.add_argument("--episode-fn", default=DEFAULT_EPISODE_FN, metavar="MODULE:FUNCTION",
+                   help=f"the episode function (default {DEFAULT_EPISODE_FN})")
+    o = parser.add_argument_group("output and execution")
+    o.add_argument("--out", type=Path, default=Path("outputs/bench"), metavar="DIR",
+                   help="results folder; a rerun with the same DIR skips finished episodes (default outputs/bench)")
+    o.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="worker processes (1: in this process; 0: one per CPU; default 1)")
+    o.add_argument("--ray", metavar="auto|ADDRESS",
+                   help="run episodes as Ray tasks (auto: a running cluster or a local one); needs the ray extra")
+    o.add_argument("--videos", type=int, default=0, metavar="K",
+                   help="record videos of the first K episodes of each cell, under DIR/videos (default 0)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar, no table on stdout")
+
+
+def _bench_main(args: argparse.Namespace) -> int:
+    from .runner import BenchConfig, run_bench  # noqa: PLC0415
+
+    try:
+        config = BenchConfig(
+            policies=args.policy, levels=args.level, terrains=args.terrain, objects=args.objects,
+            episodes=args.episodes, seeds=args.seeds, max_steps=args.max_steps,
+            checkpoints=parse_checkpoints(args.checkpoint, args.policy), videos=args.videos,
+            episode_fn=args.episode_fn)
+        outcome = run_bench(config, args.out, workers=args.workers, ray=args.ray, quiet=args.quiet)
+    except BenchError as exc:
+        print(f"devigrasp bench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # the runner has said how to resume
+        return 130
+    if not args.quiet:
+        print((args.out / "table.md").read_text())
+        errored = f", {outcome.errors} errored" if outcome.errors else ""
+        print(f"{outcome.ran} episodes run{errored}, {outcome.skipped} already in {args.out} "
+              f"({outcome.wall_time_s:.1f} s); summary, table and plots in {args.out}")
+    return 0
+
+
+bench = types.SimpleNamespace(add_arguments=_bench_add, main=_bench_main)
+
+
+# --------------------------------------------------------------------------- devigrasp report
+
+
+def _report_add(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dir", type=Path, metavar="DIR", help="a results folder written by `devigrasp bench`")
+    parser.add_argument("--no-plots", action="store_true", help="write summary and table only")
+    parser.add_argument("--quiet", action="store_true", help="print nothing")
+
+
+def _report_main(args: argparse.Namespace) -> int:
+    from .report import write_report  # noqa: PLC0415
+
+    write_report(args.dir, plots=not args.no_plots, quiet=args.quiet)
+    return 0
+
+
+report = types.SimpleNamespace(add_arguments=_report_add, main=_report_main)

@@ -1,0 +1,240 @@
+"""``devigrasp report DIR``: summary, tables and plots of a results folder.
+
+Writes, from ``DIR/episodes.jsonl``:
+
+- ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, AES,
+  ASTS, AS_L1}`` (DESIGN §8; SR in percent, ASTS ``null`` without a success);
+  ``summary.csv``: the same rows.
+- ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
+  one per (terrain, object set); its complex-terrain layout (policy × terrain) for each level
+  run on more than one terrain; its ablation layout for each level where two or more
+  ``student``/``student-<variant>`` policies ran. Best value per column in bold.
+- PNGs: ``sr_vs_level.png``, ``as_l1_vs_level.png`` (a line per policy), ``per_object_sr.png``
+  (bars per object and policy, the paper's unseen-object figure; the ``difficult`` level when
+  it ran, else all levels pooled) and ``failure_reasons.png`` (counts per policy).
+
+Plots use matplotlib's Agg canvas directly: no pyplot, no global backend change.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, summarize
+from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, valid_levels, valid_terrains
+from .store import RUN_FILE, read_records
+
+_TERRAIN_NAMES = {"flat": "Flat", "rough": "R. Flat", "slope": "Slope", "stairs": "Stairs"}
+
+
+def _label(objects: str) -> str:
+    from .runner import objects_label  # noqa: PLC0415
+
+    return objects_label(objects)
+
+
+def _orders(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[str]]:
+    policies: list[str] = []
+    run = out / RUN_FILE
+    if run.exists():
+        for r in json.loads(run.read_text()).get("runs", []):
+            policies += [p for p in r.get("config", {}).get("policies", []) if p not in policies]
+    known = list(CLASSICAL_POLICIES + LEARNED_POLICIES)
+    extra = sorted({r["policy"] for r in records} - set(policies), key=lambda p: (p not in known, known.index(p)
+                                                                                    if p in known else 0, p))
+    return {"policy": policies + extra, "level": list(valid_levels()), "terrain": list(valid_terrains())}
+
+
+def _fmt(value: float | None, digits: int) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+_METRICS = (("AES", 1, min), ("ASTS", 1, min), ("AS_L1", 3, min), ("SR", 1, max))
+_HEAD = {"AES": "AES ↓", "ASTS": "ASTS ↓", "AS_L1": "AS-L1 ↓", "SR": "SR (%) ↑"}
+
+
+def _bold_best(cells: list[list[float | None]], metrics: Sequence[tuple[str, int, Any]]) -> list[list[str]]:
+    """Format a column-major block of values, best of each column in bold (all of a tie for
+    best; none where the column holds one value only)."""
+    out = [[_fmt(v, d) for v in col] for col, (_, d, _) in zip(cells, metrics)]
+    for j, (col, (_, d, best)) in enumerate(zip(cells, metrics)):
+        values = [v for v in col if v is not None]
+        if len({_fmt(v, d) for v in values}) > 1:
+            top = _fmt(best(values), d)
+            out[j] = [f"**{s}**" if s == top else s for s in out[j]]
+    return out
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] | None = None) -> str:
+    """``table.md`` from summary rows (see the module docstring for its sections)."""
+    lines = ["# DeViGrasp-Bench results", "",
+             "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent; "
+             "pooled over seeds. Best per column in bold.", ""]
+    by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows}
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    levels = list(dict.fromkeys(r["level"] for r in rows))
+    groups = list(dict.fromkeys((r["terrain"], r["objects"]) for r in rows))
+    for terrain, objects in groups:
+        lv = [lvl for lvl in levels if any((p, lvl, terrain, objects) in by for p in policies)]
+        pols = [p for p in policies if any((p, lvl, terrain, objects) in by for lvl in lv)]
+        lines += [f"## Visual degradation — terrain {terrain}, objects {_label(objects)}", ""]
+        header = ["Policy"] + [f"{lvl.capitalize()} {_HEAD[m]}" for lvl in lv for m, _, _ in _METRICS]
+        cols = [[by.get((p, lvl, terrain, objects), {}).get(m) for p in pols] for lvl in lv for m, _, _ in _METRICS]
+        body = _bold_best(cols, [x for _ in lv for x in _METRICS])
+        lines += _md_table(header, [[p] + [body[j][i] for j in range(len(cols))] for i, p in enumerate(pols)])
+        counts = sorted({by[k]["episodes"] for k in by if k[2:] == (terrain, objects)})
+        lines += ["", f"Episodes per cell: {', '.join(map(str, counts))}.", ""]
+    for level in levels:
+        for objects in dict.fromkeys(o for _, o in groups):
+            terrains = list(dict.fromkeys(k[2] for k in by if k[1] == level and k[3] == objects))
+            if len(terrains) < 2:
+                continue
+            lines += [f"## Terrains — level {level}, objects {_label(objects)}", ""]
+            entries = [(p, t) for p in policies for t in terrains if (p, level, t, objects) in by]
+            cols = [[by[(p, level, t, objects)][m] for p, t in entries] for m, _, _ in _METRICS]
+            body = _bold_best(cols, _METRICS)
+            lines += _md_table(["Policy", "Terrain"] + [_HEAD[m] for m, _, _ in _METRICS],
+                               [[p, _TERRAIN_NAMES.get(t, t)] + [c[i] for c in body] for i, (p, t) in enumerate(entries)])
+            lines.append("")
+    for level in levels:
+        for terrain, objects in groups:
+            pols = [p for p in policies if p.startswith("student") and (p, level, terrain, objects) in by]
+            if len(pols) < 2:
+                continue
+            lines += [f"## Ablation — level {level}, terrain {terrain}, objects {_label(objects)}", ""]
+            cols = [[by[(p, level, terrain, objects)][m] for p in pols] for m, _, _ in _METRICS]
+            body = _bold_best(cols, _METRICS)
+            lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in _METRICS],
+                               [[p] + [c[i] for c in body] for i, p in enumerate(pols)])
+            lines.append("")
+    if errors:
+        lines += ["## Errored episodes", "",
+                  "Counted as failures in SR, left out of AES and AS-L1 (see episodes.jsonl, `extra.message`).", ""]
+        lines += [f"- {p} / {lvl} / {t} / {_label(o)}: {n}" for (p, lvl, t, o), n in errors.items()]
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# ------------------------------------------------------------------------------------ plots
+
+
+def _figure(width: float = 6.4, height: float = 4.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot(1, 1, 1)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path)
+    return path
+
+
+def _level_plot(rows, metric: str, ylabel: str, path: Path) -> Path:
+    fig, ax = _figure()
+    levels = list(dict.fromkeys(r["level"] for r in rows))
+    lines = group(rows, ("policy", "terrain", "objects"))
+    several = len({k[1:] for k in lines}) > 1
+    for (policy, terrain, objects), rs in lines.items():
+        got = {r["level"]: r[metric] for r in rs if r[metric] is not None}
+        xs = [i for i, lvl in enumerate(levels) if lvl in got]
+        label = f"{policy} ({terrain}, {_label(objects)})" if several else policy
+        ax.plot(xs, [got[levels[i]] for i in xs], marker="o", label=label)
+    ax.set_xticks(range(len(levels)), levels)
+    ax.set_xlabel("degradation level")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _per_object_plot(records, policies: Sequence[str], path: Path) -> Path:
+    levels = {r["level"] for r in records}
+    chosen = [r for r in records if r["level"] == "difficult"] if "difficult" in levels else list(records)
+    objects = sorted({(r["category"], r["object"]) for r in chosen})
+    names = [Path(o).stem if os.sep in o else o for _, o in objects]
+    pols = [p for p in policies if any(r["policy"] == p for r in chosen)]
+    by = group(chosen, ("policy", "object"))
+    fig, ax = _figure(max(6.4, 0.35 * len(objects) * max(1, len(pols)) ** 0.5 + 2), 4.2)
+    width = 0.8 / max(1, len(pols))
+    for j, p in enumerate(pols):
+        sr = [aggregate(by.get((p, o), []))["SR"] or 0.0 for _, o in objects]
+        ax.bar([i + (j - (len(pols) - 1) / 2) * width for i in range(len(objects))], sr, width,
+               label=f"{p} ({aggregate([r for r in chosen if r['policy'] == p])['SR']:.1f}% overall)")
+    ax.set_xticks(range(len(objects)), names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("SR (%)")
+    ax.set_ylim(0, 100)
+    which = "level difficult" if "difficult" in levels else "all levels pooled"
+    ax.set_title(f"Success rate per object ({which})", fontsize=10)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _failure_plot(records, policies: Sequence[str], path: Path) -> Path:
+    failed = [r for r in records if not r["success"]]
+    reasons = sorted({r["failure_reason"] or "unknown" for r in failed})
+    fig, ax = _figure(6.4, max(2.5, 0.45 * len(reasons) * max(1, len(policies)) ** 0.5 + 1.2))
+    height = 0.8 / max(1, len(policies))
+    for j, p in enumerate(policies):
+        counts = [sum(1 for r in failed if r["policy"] == p and (r["failure_reason"] or "unknown") == why)
+                  for why in reasons]
+        ax.barh([i + (j - (len(policies) - 1) / 2) * height for i in range(len(reasons))], counts, height, label=p)
+    ax.set_yticks(range(len(reasons)), reasons, fontsize=8)
+    ax.set_xlabel("failed episodes")
+    ax.set_title("Failure reasons" if reasons else "Failure reasons (no failures)", fontsize=10)
+    if policies and reasons:
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------------- report
+
+
+def write_summary(out: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:
+    """``summary.json`` and ``summary.csv`` of summary rows."""
+    js, cs = out / "summary.json", out / "summary.csv"
+    js.write_text(json.dumps(list(rows), indent=2) + "\n")
+    with open(cs, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        w.writeheader()
+        w.writerows({k: ("" if r[k] is None else r[k]) for k in SUMMARY_FIELDS} for r in rows)
+    return [js, cs]
+
+
+def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = False) -> list[Path]:
+    """Write summary, table and (``plots``) PNGs of ``out/episodes.jsonl``; returns the paths."""
+    out = Path(out)
+    records = read_records(out)
+    if not records:
+        raise ValueError(f"{out}/episodes.jsonl holds no episodes yet")
+    order = _orders(out, records)
+    rows = summarize(records, order)
+    paths = write_summary(out, rows)
+    table = out / "table.md"
+    table.write_text(render_table(rows, cell_errors(records)))
+    paths.append(table)
+    if plots:
+        policies = [p for p in order["policy"] if any(r["policy"] == p for r in rows)]
+        paths += [_level_plot(rows, "SR", "SR (%)", out / "sr_vs_level.png"),
+                  _level_plot(rows, "AS_L1", "AS-L1 (normalized actions)", out / "as_l1_vs_level.png"),
+                  _per_object_plot(records, policies, out / "per_object_sr.png"),
+                  _failure_plot(records, policies, out / "failure_reasons.png")]
+    if not quiet:
+        print(table.read_text())
+        for p in paths:
+            print(f"wrote {p}", file=sys.stderr)
+    return paths
