@@ -1,0 +1,280 @@
+"""The benchmark runner on fake episode functions (tests/bench_fakes.py): planning, seeding,
+resume after SIGKILL, worker faults, flags, report files, Ray."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from devigrasp.bench import (
+    SUMMARY_FIELDS,
+    BenchConfig,
+    BenchConfigError,
+    BenchError,
+    EpisodeFunctionError,
+    ResultStore,
+    plan_episodes,
+    read_records,
+    run_bench,
+)
+from devigrasp.bench.runner import run_specs
+from devigrasp.cli import main as cli_main
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+FAKE = "bench_fakes:fake_episode"
+
+
+def config(**kw) -> BenchConfig:
+    base = {"policies": "raw,thm", "levels": "easy,hard", "episodes": 6, "seeds": "0,1", "episode_fn": FAKE}
+    return BenchConfig(**{**base, **kw})
+
+
+def comparable(records):
+    """Records keyed by episode, without what depends on the clock."""
+    return {r["key"]: {k: v for k, v in r.items() if k != "wall_time_s"} for r in records}
+
+
+def file_keys(out: Path) -> list[str]:
+    return [json.loads(line)["key"] for line in (out / "episodes.jsonl").read_text().splitlines()]
+
+
+# ------------------------------------------------------------------------------ planning
+
+
+def test_keys_seeds_and_objects_are_planned_as_documented():
+    cfg = config(episodes=12, seeds="3")
+    plan = plan_episodes(cfg)
+    assert len(plan) == 2 * 2 * 12 and len({s.key for s, _ in plan}) == len(plan)
+    spec = plan[0][0]
+    assert spec.key == "raw|easy|flat|seen|3|0"
+    digest = hashlib.sha256(b"devigrasp-bench/v1|flat|seen|3|0").digest()
+    assert spec.episode_seed == int.from_bytes(digest[:8], "big") >> 1
+    # Policies and levels meet the same scene and object for the same (terrain, objects, seed, index).
+    by_index = {}
+    for s, _ in plan:
+        by_index.setdefault(s.index, set()).add((s.episode_seed, s.object))
+    assert all(len(v) == 1 for v in by_index.values())
+    # Indices cycle through a permutation of the object set: n consecutive episodes, n objects.
+    from devigrasp.world.objects import object_library
+
+    n = len(object_library("seen"))
+    objects = [s.object for s, _ in plan_episodes(config(policies="raw", levels="easy", episodes=2 * n, seeds="0"))]
+    assert Counter(objects) == Counter({o.name: 2 for o in object_library("seen")})
+    assert len(set(objects[:n])) == n
+
+
+def test_user_object_directory(tmp_path):
+    import trimesh
+
+    for name, size in (("a_box", (0.05, 0.05, 0.08)), ("b_box", (0.04, 0.06, 0.1))):
+        trimesh.creation.box(size).export(tmp_path / f"{name}.obj")
+    (tmp_path / "notes.txt").write_text("not an object")
+    cfg = config(objects=str(tmp_path), policies="raw", levels="easy", episodes=4, seeds="0")
+    plan = plan_episodes(cfg)
+    assert {s.object for s, _ in plan} == {str(tmp_path / "a_box.obj"), str(tmp_path / "b_box.obj")}
+    assert {(e.category, e.split) for _, e in plan} == {("user", "user")}
+    outcome = run_bench(cfg, tmp_path / "out", quiet=True, report=False)
+    assert outcome.ran == 4
+
+
+# --------------------------------------------------------------------------- run + resume
+
+
+def test_serial_run_resume_and_summary(tmp_path):
+    out = tmp_path / "run"
+    outcome = run_bench(config(), out, quiet=True)
+    assert (outcome.planned, outcome.ran, outcome.skipped, outcome.errors) == (48, 48, 0, 0)
+    again = run_bench(config(), out, quiet=True)
+    assert (again.ran, again.skipped) == (0, 48)
+    keys = file_keys(out)
+    assert len(keys) == 48 == len(set(keys))
+    rows = json.loads((out / "summary.json").read_text())
+    assert len(rows) == 4 and all(tuple(r) == SUMMARY_FIELDS for r in rows)
+    records = read_records(out)
+    for row in rows:
+        cell = [r for r in records if (r["policy"], r["level"]) == (row["policy"], row["level"])]
+        assert row["episodes"] == 12
+        assert row["SR"] == pytest.approx(100 * sum(r["success"] for r in cell) / 12)
+    for name in ("summary.csv", "table.md", "sr_vs_level.png", "as_l1_vs_level.png", "per_object_sr.png",
+                 "failure_reasons.png", "run.json"):
+        assert (out / name).stat().st_size > 0, name
+    r0 = records[0]
+    for field in ("seed", "object", "category", "split", "terrain", "level", "policy", "steps", "success",
+                  "failure_reason", "wall_time_s", "as_l1", "episode_seed"):
+        assert field in r0
+
+
+def test_pool_gives_the_serial_records_on_long_lived_workers(tmp_path):
+    serial = run_bench(config(), tmp_path / "serial", quiet=True, report=False)
+    pooled = run_bench(config(), tmp_path / "pool", workers=2, quiet=True, report=False)
+    assert serial.ran == pooled.ran == 48
+    assert comparable(read_records(tmp_path / "serial")) == comparable(read_records(tmp_path / "pool"))
+    pids = {r["extra"]["pid"] for r in run_specs(plan_episodes(config(episodes=3)), "bench_fakes:pid_episode", 2)}
+    assert len(pids) <= 2  # two workers served all 24 episodes: caches live across episodes
+
+
+def test_grid_may_grow_but_fixed_settings_may_not(tmp_path):
+    run_bench(config(policies="raw"), tmp_path, quiet=True, report=False)
+    grown = run_bench(config(), tmp_path, quiet=True, report=False)
+    assert (grown.ran, grown.skipped) == (24, 24)
+    with pytest.raises(BenchConfigError, match="max_steps"):
+        run_bench(config(max_steps=100), tmp_path, quiet=True)
+    with ResultStore(tmp_path), pytest.raises(BenchError, match="another"):
+        ResultStore(tmp_path)
+
+
+def test_torn_last_line_is_dropped_and_rerun(tmp_path):
+    run_bench(config(), tmp_path, quiet=True, report=False)
+    path = tmp_path / "episodes.jsonl"
+    data = path.read_bytes()
+    last = data[:-1].rfind(b"\n") + 1
+    path.write_bytes(data[: last + 25])  # a SIGKILL in the middle of the last write
+    assert len(read_records(tmp_path)) == 47
+    outcome = run_bench(config(), tmp_path, quiet=True, report=False)
+    assert outcome.ran == 1
+    keys = file_keys(tmp_path)
+    assert len(keys) == 48 == len(set(keys))
+
+
+def test_sigkill_mid_run_then_resume_loses_and_duplicates_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("DEVIGRASP_FAKE_WORK", "400")  # ~0.05 s per episode, here and in the workers
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "devigrasp.cli", "bench", "--policy", "raw,thm", "--level", "easy,hard",
+            "--episodes", "6", "--seeds", "0,1", "--episode-fn", "bench_fakes:slow_episode", "--workers", "2",
+            "--out", str(out), "--quiet"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)])}
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    path, deadline = out / "episodes.jsonl", time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if path.exists() and path.read_bytes().count(b"\n") >= 5:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None, f"the bench ended before it could be killed: {proc.stderr.read().decode()}"
+        os.killpg(proc.pid, signal.SIGKILL)  # the bench, its forkserver and its workers
+    finally:
+        proc.wait(10)
+        proc.stderr.close()
+    written = path.read_bytes().count(b"\n")
+    assert 5 <= written < 48
+    resumed = run_bench(config(episode_fn="bench_fakes:slow_episode"), out, workers=2, quiet=True, report=False)
+    assert resumed.skipped == len(read_records(out)) - resumed.ran and resumed.ran <= 48 - written
+    whole = run_bench(config(), tmp_path / "whole", quiet=True, report=False)
+    keys = file_keys(out)
+    assert len(keys) == len(set(keys)) == whole.planned
+    assert comparable(read_records(out)) == comparable(read_records(tmp_path / "whole"))
+
+
+# ---------------------------------------------------------------------------- faults
+
+
+def test_episode_exceptions_become_recorded_failures(tmp_path):
+    outcome = run_bench(config(episode_fn="bench_fakes:failing_episode"), tmp_path, workers=2, quiet=True)
+    records = read_records(tmp_path)
+    failed = [r for r in records if r["error"]]
+    assert outcome.ran == 48 and outcome.errors == len(failed) == 8  # index 3 of 0..5, per cell and seed
+    assert {r["index"] for r in failed} == {3}
+    r = failed[0]
+    assert r["failure_reason"] == "error:RuntimeError" and not r["success"] and r["as_l1"] is None
+    assert "QP infeasible" in r["extra"]["message"] and "Traceback" in r["extra"]["traceback"]
+    assert "Errored episodes" in (tmp_path / "table.md").read_text()
+
+
+def test_nan_and_worker_crash_are_recorded(tmp_path):
+    recs = run_specs(plan_episodes(config(policies="raw", levels="easy", seeds="0")), "bench_fakes:nan_episode")
+    assert {r["failure_reason"] for r in recs if r["index"] % 2} == {"error:ValueError"}
+    crashed = run_specs(plan_episodes(config(policies="raw", levels="easy", seeds="0")),
+                        "bench_fakes:crash_episode", workers=2)
+    died = [r for r in crashed if r["error"]]
+    assert len(crashed) == 6 and [r["index"] for r in died] == [2]
+    assert died[0]["failure_reason"] == "worker_died" and "SIGSEGV" in died[0]["extra"]["message"]
+
+
+def test_missing_episode_function_is_a_clear_error_before_anything_runs(tmp_path):
+    with pytest.raises(EpisodeFunctionError, match="no module 'no_such_module'"):
+        run_bench(config(episode_fn="no_such_module:run_episode"), tmp_path / "a", quiet=True)
+    with pytest.raises(EpisodeFunctionError, match="no episode function 'nope'"):
+        run_bench(config(episode_fn="bench_fakes:nope"), tmp_path / "b", quiet=True)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+# ----------------------------------------------------------------------------- flags + CLI
+
+
+@pytest.mark.parametrize("flags, expected", [
+    (["--policy", "vbc"], "valid policies: oracle, raw, ema, kalman, thm, teacher, student"),
+    (["--level", "extreme"], "valid levels: none, easy, medium, difficult, hard"),
+    (["--terrain", "moon"], "valid terrains: flat, rough, slope, stairs"),
+    (["--objects", "/no/such/objects"], "valid: seen, unseen, a .urdf/.obj/.stl file"),
+    (["--policy", "student"], "needs --checkpoint"),
+    (["--policy", "student-noga", "--checkpoint", "/no/such.pt"], "checkpoint of 'student-noga' not found"),
+    (["--seeds", "x"], "seeds must be integers"),
+])
+def test_bad_flags_list_the_valid_choices(tmp_path, capsys, flags, expected):
+    rc = cli_main(["bench", "--out", str(tmp_path / "x"), "--episode-fn", FAKE, "--quiet", *flags])
+    assert rc == 2
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_bench_then_report(tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = cli_main(["bench", "--policy", "oracle,raw", "--level", "easy,difficult", "--terrain", "flat,rough",
+                   "--objects", "unseen", "--episodes", "6", "--seeds", "0", "--videos", "1",
+                   "--episode-fn", FAKE, "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "| Policy | Easy AES ↓ | Easy ASTS ↓ | Easy AS-L1 ↓ | Easy SR (%) ↑ | Difficult AES ↓" in text
+    assert "## Terrains — level difficult, objects unseen" in text and "R. Flat" in text
+    records = read_records(out)
+    videos = [r["video_path"] for r in records if r["video_path"]]
+    assert len(videos) == 8 and all(r["index"] == 0 for r in records if r["video_path"])
+    assert all(Path(v).parent == (out / "videos").resolve() for v in videos)
+    (out / "summary.json").unlink()
+    assert cli_main(["report", str(out), "--quiet"]) == 0
+    rows = json.loads((out / "summary.json").read_text())
+    csv_lines = (out / "summary.csv").read_text().splitlines()
+    assert csv_lines[0] == ",".join(SUMMARY_FIELDS) and len(csv_lines) == len(rows) + 1 == 9
+    assert cli_main(["report", str(tmp_path / "empty")]) == 2
+    assert "no episodes.jsonl" in capsys.readouterr().err
+
+
+def test_ablation_table_for_student_variants():
+    from devigrasp.bench.report import render_table
+
+    row = {"level": "difficult", "terrain": "flat", "objects": "seen", "episodes": 10, "ASTS": 60.0, "AS_L1": 0.3}
+    rows = [{**row, "policy": p, "SR": sr, "AES": aes}
+            for p, sr, aes in (("student-noga", 46.2, 94.9), ("student-ga", 53.5, 89.1), ("student", 62.3, 82.6))]
+    table = render_table(rows)
+    assert "## Ablation — level difficult, terrain flat, objects seen" in table
+    assert "| student | **82.6** | 60.0 | 0.300 | **62.3** |" in table  # equal columns (ASTS, AS-L1): no bold
+
+
+# ------------------------------------------------------------------------------------ Ray
+
+
+def test_ray_tasks_give_the_serial_records(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)])}})
+    try:
+        cfg = config(policies="raw", episodes=4)
+        run_bench(cfg, tmp_path / "ray", ray="auto", quiet=True, report=False)
+        run_bench(config(policies="raw", episodes=4, episode_fn="bench_fakes:failing_episode"),
+                  tmp_path / "ray-fail", ray="auto", quiet=True, report=False)
+    finally:
+        ray.shutdown()
+    run_bench(cfg, tmp_path / "serial", quiet=True, report=False)
+    assert comparable(read_records(tmp_path / "ray")) == comparable(read_records(tmp_path / "serial"))
+    assert sum(r["error"] for r in read_records(tmp_path / "ray-fail")) == 4  # index 3, 2 levels × 2 seeds
