@@ -42,8 +42,9 @@ class GaitConfig:
     """fraction of the swing at which the apex is reached"""
     xy_delay: float = 0.0
     """fraction of the swing the foot lifts before moving horizontally (stairs: 0.25)"""
-    raibert_gain: float = 0.1
-    """[s] foothold correction per m/s of velocity error (achieved − commanded)"""
+    raibert_gain: float = 0.25
+    """[s] foothold correction per m/s of velocity error (achieved − commanded); ≈ √(z/g). At
+    0.1 s the robot strafed off the stairs (1.2 m in 1.5 m of climb); 0.25 s kept it within 0.25 m"""
     max_step: float = 0.18
     """[m] foothold distance from the nominal one, clipped"""
     edge_clearance: float = 0.0
@@ -147,6 +148,7 @@ class FootholdPlanner:
         self.nominal_xy = np.asarray(nominal_xy, float)[:, :2]
         self.r = foot_radius
         self.height = height
+        self._edge_cache: dict = {}
         ang = np.linspace(0, 2 * math.pi, 8, endpoint=False)
         rings = [(0.0, 0.0)] + [(rr * math.cos(a), rr * math.sin(a)) for rr in (0.5 * foot_radius, foot_radius) for a in ang]
         self._disc = np.array(rings)
@@ -190,7 +192,17 @@ class FootholdPlanner:
         return p
 
     def _away_from_edges(self, p, clearance, fwd):
-        """Slide a foothold along the heading until no height step lies within ``clearance``."""
+        """Slide a foothold along the heading until no height step lies within ``clearance``
+        (cached on a 5 mm / 0.01 rad grid: the terrain does not change)."""
+        key = (round(p[0] / 0.005), round(p[1] / 0.005), round(math.atan2(fwd[1], fwd[0]) / 0.01), clearance)
+        hit = self._edge_cache.get(key)
+        if hit is None:
+            hit = self._edge_cache[key] = self._edge_search(p, clearance, fwd) - p
+            if len(self._edge_cache) > 20000:
+                self._edge_cache.clear()
+        return p + hit
+
+    def _edge_search(self, p, clearance, fwd):
         offs = np.linspace(-clearance, clearance, 7)
         best, best_cost = p, None
         for shift in np.linspace(-2 * clearance, 2 * clearance, 17):

@@ -18,7 +18,9 @@ How figures are measured:
   each goal has finished moving (goals move by minimum-jerk over 1 s).
 - A fall: |roll| or |pitch| > 0.8 rad, or the trunk less than 0.25 m above the terrain under
   the hips (not under the trunk: on stairs the trunk may be over a riser).
-- A crossing: the trunk reaches x ≥ start + 3 m within the time limit without falling.
+- A crossing: the trunk reaches x ≥ start + 3 m within the time limit without falling. A
+  driver steers it: ω = clip(1.5·(atan2(−y, 1 m) − yaw), ±0.3 rad/s), as an operator or the
+  grasp policy would; ``lateral_drift_m`` is the largest |y| reached.
 """
 
 from __future__ import annotations
@@ -68,6 +70,11 @@ class Scenario:
     gait: GaitConfig | None = None
     v_nominal: float = 0.0
     omega_nominal: float = 0.0
+    arm: str = "qp"
+    """arm controller: "qp" (EE task in the whole-body QP) or "dls" (DLS IK + arm joint task)"""
+    steer: bool = False
+    """a driver steers the yaw-rate command back to the line y = 0 (terrain crossings: the
+    start yaw is ±0.1 rad and the landings are 3 m wide)"""
 
 
 def _reach_sequence(t0=0.0, period=5.0):
@@ -86,6 +93,7 @@ def _stand_trot_stand(t):
 
 SCENARIOS: dict[str, Scenario] = {
     "stand_reach": Scenario("stand_reach", 20.0, goals=_reach_sequence()),
+    "stand_reach_dls": Scenario("stand_reach_dls", 20.0, goals=_reach_sequence(), arm="dls"),
     "trot_0.22": Scenario("trot_0.22", 20.0, v=_const(0.22), v_nominal=0.22),
     "trot_0.40": Scenario("trot_0.40", 20.0, v=_const(0.40), v_nominal=0.40),
     "turn_0.6": Scenario("turn_0.6", 20.0, omega=_const(0.6), omega_nominal=0.6),
@@ -94,10 +102,10 @@ SCENARIOS: dict[str, Scenario] = {
     "stand_trot_stand": Scenario("stand_trot_stand", 20.0, v=_stand_trot_stand, v_nominal=0.3, measure=(6.0, 13.0)),
     "payload_0.3kg": Scenario("payload_0.3kg", 20.0, v=lambda t: 0.22 if t >= 10.0 else 0.0, v_nominal=0.22,
                               measure=(14.0, 1e9), payload=0.3, goals=_reach_sequence(period=2.5)[:3]),
-    "rough": Scenario("rough", 16.0, terrain="rough", v=_const(0.25), v_nominal=0.25, seeds=10, cross=3.0),
-    "slope": Scenario("slope", 20.0, terrain="slope", v=_const(0.25), v_nominal=0.25, seeds=10, cross=3.0),
+    "rough": Scenario("rough", 16.0, terrain="rough", v=_const(0.25), v_nominal=0.25, seeds=10, cross=3.0, steer=True),
+    "slope": Scenario("slope", 20.0, terrain="slope", v=_const(0.25), v_nominal=0.25, seeds=10, cross=3.0, steer=True),
     "stairs": Scenario("stairs", 25.0, terrain="stairs", v=_const(0.2), v_nominal=0.2, seeds=10, cross=3.0,
-                       gait=GaitConfig.stairs()),
+                       gait=GaitConfig.stairs(), steer=True),
 }
 
 
@@ -149,7 +157,7 @@ def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
         world.reset(seed)
         terrain = world.terrain
         model = RobotModel(world.robot.urdf_path)
-        ctrl = WholeBodyController(model, height=terrain.height, gait=sc.gait)
+        ctrl = WholeBodyController(model, arm=sc.arm, height=terrain.height, gait=sc.gait)
         bridge = ControlBridge(world.client, world.robot_id, model, read_contacts=False)
         state = bridge.read(0.0)
         ctrl.reset(state)
@@ -158,7 +166,7 @@ def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
             _attach_payload(world, sc.payload)
         n_settle, n = int(SETTLE / DT), int(sc.duration / DT)
         hips = model.nominal_feet_base()[:, :2]
-        tr = {k: [] for k in ("t", "v_cmd", "v", "w_cmd", "w", "ee_err", "ee_rot", "x", "z_clear")}
+        tr = {k: [] for k in ("t", "v_cmd", "v", "w_cmd", "w", "ee_err", "ee_rot", "x", "y", "z_clear")}
         step_ms, qp_ms = [], []
         max_roll = max_pitch = 0.0
         fell = False
@@ -168,8 +176,14 @@ def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
             t = (k - n_settle) * DT
             if t >= 0.0:
                 goal = _goal_at(sc.goals, t)
+                omega = sc.omega(t)
+                if sc.steer:
+                    st = bridge.state
+                    yaw_now = yaw_of(quat_to_matrix(st.base_quat))
+                    err = (math.atan2(-st.base_pos[1], 1.0) - yaw_now + math.pi) % (2 * math.pi) - math.pi
+                    omega = max(-0.3, min(0.3, 1.5 * err))
                 cmd = Command(ee_pos=None if goal is None else goal[0], ee_rpy=None if goal is None else goal[1],
-                              v=sc.v(t), omega=sc.omega(t), gripper_closed=sc.payload > 0)
+                              v=sc.v(t), omega=omega, gripper_closed=sc.payload > 0)
                 ctrl.set_command(cmd)
             else:
                 goal = None
@@ -195,6 +209,7 @@ def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
             tr["w_cmd"].append(ctrl.command.omega)
             tr["w"].append(s.base_ang_vel[2])
             tr["x"].append(s.base_pos[0] - x_start)
+            tr["y"].append(s.base_pos[1])
             tr["z_clear"].append(z_clear)
             if goal is not None and goal[2]:
                 p, Rm = model.ee_in_arm_base()  # model holds this tick's measured state
@@ -225,6 +240,7 @@ def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
             "qp_ms_median": round(float(np.median(qp_ms)), 4),
             "real_time_factor": round(len(step_ms) * DT / wall, 2), "faults": len(bridge.faults),
             "distance_m": round(float(tr["x"][-1]) if tr["x"] else 0.0, 3),
+            "lateral_drift_m": round(float(np.max(np.abs(tr["y"]))) if tr["y"] else 0.0, 3),
         }
         if sc.cross:
             out["crossed"] = crossed and not fell
@@ -255,6 +271,7 @@ def _aggregate(sc: Scenario, runs: list[dict]) -> dict:
     row["faults"] = sum(r["faults"] for r in runs)
     row["failed_seeds"] = [r["seed"] for r in runs if not r.get("crossed")]
     row["distance_m_min"] = min(r["distance_m"] for r in runs)
+    row["lateral_drift_m_max"] = max(r["lateral_drift_m"] for r in runs)
     return row
 
 
