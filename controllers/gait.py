@@ -203,15 +203,15 @@ class FootholdPlanner:
         return p + hit
 
     def _edge_search(self, p, clearance, fwd):
+        """The smallest shift along ``fwd`` (within ±2·clearance) whose ±clearance neighbourhood
+        along ``fwd`` is level; one vectorised height query."""
         offs = np.linspace(-clearance, clearance, 7)
-        best, best_cost = p, None
-        for shift in np.linspace(-2 * clearance, 2 * clearance, 17):
-            q = p + fwd * shift
-            h = self.height(q[0] + fwd[0] * offs, q[1] + fwd[1] * offs)
-            cost = float(np.ptp(h)) * 100.0 + abs(shift)
-            if best_cost is None or cost < best_cost:
-                best, best_cost = q, cost
-        return best
+        shifts = np.linspace(-2 * clearance, 2 * clearance, 17)
+        along = shifts[:, None] + offs[None, :]
+        h = self.height(p[0] + fwd[0] * along, p[1] + fwd[1] * along)
+        cost = np.ptp(h, axis=1) * 100.0 + np.abs(shifts)
+        k = int(np.argmin(cost))  # first minimum: ties keep the smaller |shift| order of linspace
+        return p + fwd * shifts[k]
 
 
 class GaitScheduler:
@@ -336,10 +336,11 @@ class GaitScheduler:
         return float(np.max(self.planner.height(xs, ys))) + self.planner.r
 
     def surface_normal(self, x: float, y: float, h: float = 0.03) -> np.ndarray:
-        f = self.planner.height
-        gx = (f(np.array([x + h]), np.array([y]))[0] - f(np.array([x - h]), np.array([y]))[0]) / (2 * h)
-        gy = (f(np.array([x]), np.array([y + h]))[0] - f(np.array([x]), np.array([y - h]))[0]) / (2 * h)
-        n = np.array([-gx, -gy, 1.0])
-        if abs(gx) > 1.0 or abs(gy) > 1.0:  # a riser edge, not a surface: keep vertical
+        """Unit terrain normal at (x, y) from a central-difference gradient (vertical at a riser
+        edge, where the 'gradient' is a step, not a surface)."""
+        z = self.planner.height(np.array([x + h, x - h, x, x]), np.array([y, y, y + h, y - h]))
+        gx, gy = (z[0] - z[1]) / (2 * h), (z[2] - z[3]) / (2 * h)
+        if abs(gx) > 1.0 or abs(gy) > 1.0 or (gx == 0.0 and gy == 0.0):
             return np.array([0.0, 0.0, 1.0])
+        n = np.array([-gx, -gy, 1.0])
         return n / np.linalg.norm(n)
