@@ -16,7 +16,7 @@ and applies the ``Actuation`` a controller returns.
 ``controllers.interface`` re-exports what a policy needs.
 """
 
-from .command import Actuation, Command
+from .command import Actuation, Command, CommandAccumulator
 from .errors import (ConfigError, ControllerError, FrameNotFound, NonFiniteState, QPFailure,
                      TorqueLimitExceeded)
 from .state import RobotState
@@ -27,7 +27,7 @@ from .dls import ArmKinematics, DLSArmIK
 from .wbc import SafeHold, WBCConfig, WholeBodyController, WholeBodyQP
 
 __all__ = [
-    "Actuation", "ArmKinematics", "Command", "ConfigError", "ControllerError", "DLSArmIK",
+    "Actuation", "ArmKinematics", "Command", "CommandAccumulator", "ConfigError", "ControllerError", "DLSArmIK",
     "FootholdPlanner", "FrameNotFound", "GaitConfig", "GaitScheduler", "GripperConfig",
     "GripperController", "NonFiniteState", "QPFailure", "RobotModel", "RobotSpec", "RobotState",
     "SafeHold", "TorqueLimitExceeded", "WBCConfig", "WholeBodyController", "WholeBodyQP",

@@ -53,3 +53,48 @@ class Actuation:
     """True when this is a fallback command (the controller failed this tick)."""
     error: str | None = None
     timing: dict = field(default_factory=dict)
+
+
+# DESIGN §3 bounds of the 9-D high-level command u = [Δp(3), Δrpy(3), g, v, ω]
+DP_MAX = 0.02
+"""[m] per high-level step"""
+DRPY_MAX = 0.06
+"""[rad] per high-level step"""
+GOAL_LOW = np.array([0.0, -0.7, -0.6])
+"""[m] end-effector goal box in the arm-base frame"""
+GOAL_HIGH = np.array([0.7, 0.7, 0.6])
+V_MAX = 0.22
+"""[m/s]"""
+OMEGA_MAX = 0.6
+"""[rad/s]"""
+U_SCALE = np.array([DP_MAX] * 3 + [DRPY_MAX] * 3 + [1.0, V_MAX, OMEGA_MAX])
+"""Multiply a normalized action in [-1, 1]^9 by this to get ``u`` in SI units."""
+
+
+class CommandAccumulator:
+    """Turns the 9-D high-level command into a ``Command`` (DESIGN §3).
+
+    ``step(u)``: Δp and Δrpy are clipped (±0.02 m, ±0.06 rad per step) and accumulated into
+    the end-effector goal in the arm-base frame, the goal clipped to x∈[0,0.7], y∈[-0.7,0.7],
+    z∈[-0.6,0.6] m; g ≥ 0 opens, g < 0 closes; v clipped to ±0.22 m/s, ω to ±0.6 rad/s.
+    ``step_normalized(a)`` takes the action normalized to [-1, 1] by those bounds.
+    """
+
+    def __init__(self, ee_pos, ee_rpy=(0.0, 0.0, 0.0)):
+        self.reset(ee_pos, ee_rpy)
+
+    def reset(self, ee_pos, ee_rpy=(0.0, 0.0, 0.0)) -> None:
+        self.ee_pos = np.clip(np.asarray(ee_pos, float).reshape(3), GOAL_LOW, GOAL_HIGH)
+        self.ee_rpy = np.asarray(ee_rpy, float).reshape(3).copy()
+
+    def step(self, u) -> Command:
+        u = np.asarray(u, float).reshape(9)
+        if not np.isfinite(u).all():
+            raise ConfigError(f"non-finite high-level command {u}")
+        self.ee_pos = np.clip(self.ee_pos + np.clip(u[:3], -DP_MAX, DP_MAX), GOAL_LOW, GOAL_HIGH)
+        self.ee_rpy = self.ee_rpy + np.clip(u[3:6], -DRPY_MAX, DRPY_MAX)
+        return Command(ee_pos=self.ee_pos.copy(), ee_rpy=self.ee_rpy.copy(), gripper_closed=bool(u[6] < 0),
+                       v=float(np.clip(u[7], -V_MAX, V_MAX)), omega=float(np.clip(u[8], -OMEGA_MAX, OMEGA_MAX)))
+
+    def step_normalized(self, a) -> Command:
+        return self.step(np.clip(np.asarray(a, float).reshape(9), -1.0, 1.0) * U_SCALE)

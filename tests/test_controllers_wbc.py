@@ -139,3 +139,16 @@ def test_controllers_import_no_simulator():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_high_level_command_accumulates_and_clips():
+    """DESIGN §3: Δp clipped to ±0.02 m per step and accumulated, goal clipped to its box,
+    g < 0 closes, v and ω clipped; normalized actions scale by the same bounds."""
+    from controllers import CommandAccumulator
+
+    acc = CommandAccumulator((0.69, 0.0, 0.0))
+    c = acc.step([0.5, 0.01, 0, 0, 0, 0.1, -1.0, 1.0, -2.0])
+    assert np.allclose(c.ee_pos, [0.7, 0.01, 0.0]) and np.allclose(c.ee_rpy, [0, 0, 0.06])
+    assert c.gripper_closed and c.v == 0.22 and c.omega == -0.6
+    c = acc.step_normalized([-1, 0, 0, 0, 0, 0, 1, 0.5, 0])
+    assert np.allclose(c.ee_pos, [0.68, 0.01, 0.0]) and not c.gripper_closed and c.v == pytest.approx(0.11)

@@ -17,7 +17,7 @@ The arm-base frame: origin at the Z1 mount (``link00``), z up, x along the trunk
 
 from __future__ import annotations
 
-from ..command import Actuation, Command
+from ..command import Actuation, Command, CommandAccumulator
 from ..errors import ControllerError, NonFiniteState, QPFailure, TorqueLimitExceeded
 from ..gait import GaitConfig
 from ..model import RobotModel, RobotSpec
@@ -33,7 +33,7 @@ def make_controller(urdf_path, arm: str = "qp", **kwargs) -> WholeBodyController
 
 
 __all__ = [
-    "ARM_CONTROLLERS", "Actuation", "Command", "ControllerError", "GaitConfig", "NonFiniteState",
+    "ARM_CONTROLLERS", "Actuation", "Command", "CommandAccumulator", "ControllerError", "GaitConfig", "NonFiniteState",
     "QPFailure", "RobotModel", "RobotSpec", "RobotState", "SafeHold", "TorqueLimitExceeded",
     "WBCConfig", "WholeBodyController", "make_controller",
 ]
