@@ -82,3 +82,51 @@ def test_terrain_crossing_one_seed(name):
     """Seed 0 of each bench terrain: 3 m crossed without a fall."""
     r = run_scenario(SCENARIOS[name], seed=0)
     assert r["crossed"] and not r["fell"], r
+
+
+def test_gripper_closes_on_object_with_bounded_torque_and_reports_holding():
+    """Standing, a static 40 mm box sits between the open jaws; closing stops the jaw on it
+    (tip aperture 35–50 mm), the servo torque stays within the 4 N·m bound and the controller
+    reports holding; reopening clears it."""
+    import pybullet as pb
+
+    from controllers import Command, RobotModel, WholeBodyController
+    from devigrasp.bridge import ControlBridge
+    from devigrasp.world import World, WorldConfig
+
+    world = World(WorldConfig(object="box_cube_050", table_distance=80.0))
+    try:
+        world.reset(0)
+        model = RobotModel(world.robot.urdf_path)
+        ctrl = WholeBodyController(model)
+        bridge = ControlBridge(world.client, world.robot_id, model)
+        ctrl.reset(bridge.read())
+        for k in range(100):  # settle, open
+            bridge.tick(ctrl, k * 0.01)
+            world.step(None)
+        T = world.link_pose("grasp_point")
+        c = world.client
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.01, 0.01, 0.02], physicsClientId=c)
+        from controllers import matrix_to_rpy
+
+        quat = pb.getQuaternionFromEuler(matrix_to_rpy(T[:3, :3]).tolist())
+        pb.createMultiBody(0, col, -1, T[:3, 3].tolist(), quat, physicsClientId=c)
+        p_ab, R_ab = model.ee_in_arm_base()
+        ctrl.set_command(Command(ee_pos=p_ab, ee_rpy=matrix_to_rpy(R_ab), gripper_closed=True))
+        torques = []
+        for k in range(100, 250):
+            act = bridge.tick(ctrl, k * 0.01)
+            world.step(None)
+            torques.append(abs(pb.getJointState(world.robot_id, world.joint_index("jointGripper"),
+                                                physicsClientId=c)[3]))
+        q = bridge.state.q[model.gripper_idx]
+        assert 0.035 <= 0.1 * math.sin(abs(q)) <= 0.05, q
+        assert ctrl.gripper_holding
+        assert max(torques) <= 4.0 + 1e-6
+        ctrl.set_command(Command(ee_pos=p_ab, ee_rpy=matrix_to_rpy(R_ab), gripper_closed=False))
+        for k in range(250, 300):
+            bridge.tick(ctrl, k * 0.01)
+            world.step(None)
+        assert not ctrl.gripper_holding
+    finally:
+        world.close()
