@@ -292,6 +292,7 @@ def _worker_main(conn, fn_path: str, environ: dict[str, str]) -> None:
     otherwise inherit the forkserver's, frozen when the first pool of the process started.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _die_with_parent()
     os.environ.clear()
     os.environ.update(environ)
     try:
@@ -305,6 +306,18 @@ def _worker_main(conn, fn_path: str, environ: dict[str, str]) -> None:
             conn.send(("result", execute(fn, *task)))
     except (EOFError, OSError):  # the parent is gone
         return
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this worker when the process that forked it (the forkserver, which
+    exits with the bench) dies, rather than finishing an episode nobody will record."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes  # noqa: PLC0415
+
+            ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
 
 
 class _Worker:
