@@ -27,16 +27,10 @@ from pathlib import Path
 from typing import Any
 
 from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, summarize
-from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, valid_levels, valid_terrains
+from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
 
 _TERRAIN_NAMES = {"flat": "Flat", "rough": "R. Flat", "slope": "Slope", "stairs": "Stairs"}
-
-
-def _label(objects: str) -> str:
-    from .runner import objects_label  # noqa: PLC0415
-
-    return objects_label(objects)
 
 
 def _orders(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[str]]:
@@ -46,8 +40,8 @@ def _orders(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[s
         for r in json.loads(run.read_text()).get("runs", []):
             policies += [p for p in r.get("config", {}).get("policies", []) if p not in policies]
     known = list(CLASSICAL_POLICIES + LEARNED_POLICIES)
-    extra = sorted({r["policy"] for r in records} - set(policies), key=lambda p: (p not in known, known.index(p)
-                                                                                    if p in known else 0, p))
+    extra = sorted({r["policy"] for r in records} - set(policies),
+                   key=lambda p: (known.index(p) if p in known else len(known), p))
     return {"policy": policies + extra, "level": list(valid_levels()), "terrain": list(valid_terrains())}
 
 
@@ -88,7 +82,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     for terrain, objects in groups:
         lv = [lvl for lvl in levels if any((p, lvl, terrain, objects) in by for p in policies)]
         pols = [p for p in policies if any((p, lvl, terrain, objects) in by for lvl in lv)]
-        lines += [f"## Visual degradation — terrain {terrain}, objects {_label(objects)}", ""]
+        lines += [f"## Visual degradation — terrain {terrain}, objects {objects_label(objects)}", ""]
         header = ["Policy"] + [f"{lvl.capitalize()} {_HEAD[m]}" for lvl in lv for m, _, _ in _METRICS]
         cols = [[by.get((p, lvl, terrain, objects), {}).get(m) for p in pols] for lvl in lv for m, _, _ in _METRICS]
         body = _bold_best(cols, [x for _ in lv for x in _METRICS])
@@ -100,7 +94,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
             terrains = list(dict.fromkeys(k[2] for k in by if k[1] == level and k[3] == objects))
             if len(terrains) < 2:
                 continue
-            lines += [f"## Terrains — level {level}, objects {_label(objects)}", ""]
+            lines += [f"## Terrains — level {level}, objects {objects_label(objects)}", ""]
             entries = [(p, t) for p in policies for t in terrains if (p, level, t, objects) in by]
             cols = [[by[(p, level, t, objects)][m] for p, t in entries] for m, _, _ in _METRICS]
             body = _bold_best(cols, _METRICS)
@@ -112,7 +106,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
             pols = [p for p in policies if p.startswith("student") and (p, level, terrain, objects) in by]
             if len(pols) < 2:
                 continue
-            lines += [f"## Ablation — level {level}, terrain {terrain}, objects {_label(objects)}", ""]
+            lines += [f"## Ablation — level {level}, terrain {terrain}, objects {objects_label(objects)}", ""]
             cols = [[by[(p, level, terrain, objects)][m] for p in pols] for m, _, _ in _METRICS]
             body = _bold_best(cols, _METRICS)
             lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in _METRICS],
@@ -121,7 +115,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     if errors:
         lines += ["## Errored episodes", "",
                   "Counted as failures in SR, left out of AES and AS-L1 (see episodes.jsonl, `extra.message`).", ""]
-        lines += [f"- {p} / {lvl} / {t} / {_label(o)}: {n}" for (p, lvl, t, o), n in errors.items()]
+        lines += [f"- {p} / {lvl} / {t} / {objects_label(o)}: {n}" for (p, lvl, t, o), n in errors.items()]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
@@ -152,7 +146,7 @@ def _level_plot(rows, metric: str, ylabel: str, path: Path) -> Path:
     for (policy, terrain, objects), rs in lines.items():
         got = {r["level"]: r[metric] for r in rs if r[metric] is not None}
         xs = [i for i, lvl in enumerate(levels) if lvl in got]
-        label = f"{policy} ({terrain}, {_label(objects)})" if several else policy
+        label = f"{policy} ({terrain}, {objects_label(objects)})" if several else policy
         ax.plot(xs, [got[levels[i]] for i in xs], marker="o", label=label)
     ax.set_xticks(range(len(levels)), levels)
     ax.set_xlabel("degradation level")

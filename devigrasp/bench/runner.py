@@ -42,11 +42,10 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
-from .metrics import aggregate, summarize
+from .metrics import summarize
 from .spec import (
     DEFAULT_EPISODE_FN,
     DEFAULT_MAX_STEPS,
-    OBJECT_SETS,
     BenchConfigError,
     BenchError,
     EpisodeFunctionError,
@@ -61,6 +60,7 @@ from .spec import (
     is_learned,
     object_entries,
     object_order,
+    objects_label,
     valid_levels,
     valid_terrains,
 )
@@ -149,11 +149,6 @@ class BenchConfig:
         """Settings an episode depends on beyond its key: fixed for a results folder."""
         return {"episode_fn": self.episode_fn, "max_steps": self.max_steps,
                 **{f"checkpoint[{p}]": c for p, c in self.checkpoints.items()}}
-
-
-def objects_label(objects: str) -> str:
-    """A short name of an object set for file names and tables."""
-    return objects if objects in OBJECT_SETS else f"user-{Path(objects).stem}"
 
 
 def plan_episodes(config: BenchConfig, out: str | os.PathLike | None = None) -> list[tuple[EpisodeSpec, ObjectEntry]]:
@@ -472,6 +467,7 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
     out = Path(out)
     if workers < 0:
         raise BenchConfigError(f"workers must be ≥ 0, got {workers}")
+    in_flight = workers if workers > 1 else None  # Ray: the cluster's CPUs unless capped
     workers = workers or os.cpu_count() or 1
     if ray is not None:
         _import_ray()
@@ -487,30 +483,28 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
         if config.videos:
             (out / "videos").mkdir(exist_ok=True)
         if ray is not None:
-            records = _ray(todo, config.episode_fn, ray, workers if workers > 1 else None)
+            records = _ray(todo, config.episode_fn, ray, in_flight)
         elif workers > 1 and len(todo) > 1:
             records = _pool(todo, config.episode_fn, workers)
         else:
             records = _serial(todo, config.episode_fn)
-        errors = 0
+        errors, wins = 0, sum(bool(r["success"]) for r in done)
         bar = _progress(len(todo), quiet)
         try:
             for record in records:
                 store.append(record)
                 done.append(record)
                 errors += bool(record["error"])
+                wins += bool(record["success"])
                 bar.update(1)
-                agg = aggregate(done)
-                bar.set_postfix_str(f"SR {agg['SR']:.1f}%" + (f", {errors} errored" if errors else ""))
+                bar.set_postfix_str(f"SR {100 * wins / len(done):.1f}%" + (f", {errors} errored" if errors else ""))
         except KeyboardInterrupt:
             print(f"\ninterrupted: {len(done)} of {len(plan)} episodes are in {store.path}; run the same command "
                   "again to resume", file=sys.stderr)
             raise
         finally:
             bar.close()
-            close = getattr(records, "close", None)
-            if close:
-                close()
+            records.close()  # stops the workers
     rows = summarize(done, {"policy": config.policies, "level": config.levels, "terrain": config.terrains})
     if report:
         from .report import write_report  # noqa: PLC0415 - matplotlib only when reporting

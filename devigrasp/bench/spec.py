@@ -132,6 +132,11 @@ def canonical_objects(objects: str | os.PathLike) -> str:
     return text
 
 
+def objects_label(objects: str) -> str:
+    """A short name of a canonical object set, for file names and tables."""
+    return objects if objects in OBJECT_SETS else f"user-{Path(objects).stem}"
+
+
 def object_entries(objects: str) -> tuple[ObjectEntry, ...]:
     """The objects of a canonical object set, in a stable order (library order, or sorted files)."""
     if objects in OBJECT_SETS:
