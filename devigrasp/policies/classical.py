@@ -80,9 +80,13 @@ class ClassicalConfig:
     """[m] the fixed jaw is placed this far off the object's surface (only the upper jaw moves:
     it pushes the object onto the fixed jaw as it closes); a pad laid exactly on the surface
     lands on the object's top at the first centimetre of estimate error."""
+    wide_object: float = 0.025
+    """[m] objects wider than this are pinched at the tips (``wide_tip_shift``)."""
+    wide_tip_shift: float = 0.010
+    """[m] gripper drawn back along the approach so the pinch sits 10 mm nearer the tips."""
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
-    position_tolerance: float = 0.015
+    position_tolerance: float = 0.008
     """[m] the arm has reached a waypoint when the measured EE is this close."""
     rotation_tolerance: float = 0.12
     """[rad]"""
@@ -92,6 +96,8 @@ class ClassicalConfig:
     ready_rpy: tuple = (0.0, 1.2, 0.0)
     """[rad] pointing down and ahead: close to most top-down and tilted candidates."""
     lift_height: float = 0.42
+    initial_lift: float = 0.06
+    """[m] straight up (no rotation) before the lift swings to its final pose."""
     replan_distance: float = 0.03
     """[m] re-plan when the estimated object moves this much."""
     max_estimate_age: int = 8
@@ -222,6 +228,10 @@ class ClassicalGraspPolicy:
                 width = float(self.grasps.widths[i])
                 T_pinch = self.grasps.poses[i].copy()
                 T_pinch[:3, 3] -= self.cfg.fixed_jaw_clearance * T_pinch[:3, 2]  # gripper toward the fixed jaw
+                if width > self.cfg.wide_object:
+                    # the gap narrows toward the pivot: a wide object is pinched at the tips,
+                    # so centre it there (ROBOT-NOTES: x ≈ 0.145 m in the stator frame)
+                    T_pinch[:3, 3] -= self.cfg.wide_tip_shift * T_pinch[:3, 0]
                 T_gp = T_ab_obj @ grasp_point_pose(T_pinch, width)
                 approach = T_gp[:3, 0]
                 top = max(0.0, -approach[2])
@@ -275,6 +285,23 @@ class ClassicalGraspPolicy:
         T[2, 3] = z
         return obs.arm_base_world @ T
 
+    def _joint_space_path(self, obs: StepObservation, T_from: np.ndarray, T_to: np.ndarray) -> list:
+        """World poses along the joint-space line between the IK solutions of two poses.
+
+        A straight Cartesian line between a top-down grasp and a tilted lift pose crosses
+        configurations beyond joint 4's limit; the FK of the joint-space line stays inside
+        the joint box. Waypoints are spaced within the command's per-step limits.
+        """
+        T_ab = obs.arm_base_world
+        T_ab_inv = np.linalg.inv(T_ab)
+        q0 = self._reach(T_ab_inv @ T_from, self._q_home)
+        q1 = self._reach(T_ab_inv @ T_to, q0 if q0 is not None else self._q_home)
+        if q0 is None or q1 is None:
+            return [T_to]
+        dist = np.linalg.norm(T_to[:3, 3] - T_from[:3, 3])
+        n = int(max(5, math.ceil(dist / 0.015), math.ceil(np.abs(q1 - q0).max() / 0.05)))
+        return [T_ab @ self.ik.arm.fk(q0 + (q1 - q0) * k / n) for k in range(1, n + 1)]
+
     # -- acting ----------------------------------------------------------------------------
     def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0):
         """Action moving the accumulated goal toward a world pose (seen from the current base,
@@ -290,14 +317,23 @@ class ClassicalGraspPolicy:
         u[7], u[8] = v, omega
         return normalize_action(u)
 
-    def _reached(self, obs: StepObservation, T_world_target: np.ndarray) -> bool:
+    def _reached(self, obs: StepObservation, T_world_target: np.ndarray, tight: bool = False) -> bool:
+        """The goal is on the target and the measured EE within tolerance of it (``tight``:
+        within ``position_tolerance``/``rotation_tolerance``; else twice those)."""
         T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
         T = obs.ee_pose_arm_base
         dp = np.linalg.norm(T[:3, 3] - T_target[:3, 3])
         R = T[:3, :3].T @ T_target[:3, :3]
         ang = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))
         goal_dp = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
-        return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * 2 and ang < self.cfg.rotation_tolerance * 2
+        k = 1.0 if tight else 2.0
+        return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * k and ang < self.cfg.rotation_tolerance * k
+
+    def _stalled(self, obs: StepObservation) -> bool:
+        """The measured EE has stopped moving (blocked by contact) for 3 steps."""
+        p = obs.ee_pose_arm_base[:3, 3].copy()
+        hist = self._ee_hist = (getattr(self, "_ee_hist", []) + [p])[-4:]
+        return len(hist) == 4 and max(np.linalg.norm(h - p) for h in hist) < 0.002
 
     def _open_command(self) -> float:
         """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
@@ -379,7 +415,7 @@ class ClassicalGraspPolicy:
 
         if self.phase == Phase.GRASP:
             target = self._plan[1]
-            if self._reached(obs, target):
+            if self._reached(obs, target, tight=True) or (self._reached(obs, target) and self._stalled(obs)):
                 self.phase, self._counter = Phase.CLOSE, 0
             return self._toward(obs, target, g_open)
 
@@ -390,6 +426,17 @@ class ClassicalGraspPolicy:
                                        and self._counter >= 2 * cfg.close_steps):
                 self.phase = Phase.LIFT
                 self._lift = self._lift_pose(obs)
+                # clear the table straight up first (no twist while the object still rests
+                # on the table), then swing along the joint-space path to the lift pose
+                up = self._plan[1].copy()
+                up[2, 3] += cfg.initial_lift
+                straight = []
+                for k in range(1, int(math.ceil(cfg.initial_lift / 0.015)) + 1):
+                    w = self._plan[1].copy()
+                    w[2, 3] += min(cfg.initial_lift, 0.015 * k)
+                    straight.append(w)
+                self._lift_path = straight + self._joint_space_path(obs, up, self._lift)
+                self._lift_index = 0
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
@@ -404,10 +451,17 @@ class ClassicalGraspPolicy:
                 self.phase, self._counter = Phase.ALIGN, 2
             return self._toward(obs, pre, g_open)
 
-        # LIFT and HOLD
-        if self.phase == Phase.LIFT and self._reached(obs, self._lift):
-            self.phase = Phase.HOLD
-        return self._toward(obs, self._lift, -1.0)
+        # LIFT (along the joint-space path) and HOLD
+        if self.phase == Phase.LIFT:
+            target = self._lift_path[self._lift_index]
+            goal = obs.arm_base_world @ _pose(obs.ee_goal[:3], obs.ee_goal[3:])
+            if np.linalg.norm(goal[:3, 3] - target[:3, 3]) < 0.005 and self._lift_index < len(self._lift_path) - 1:
+                self._lift_index += 1
+                target = self._lift_path[self._lift_index]
+            if self._lift_index == len(self._lift_path) - 1 and self._reached(obs, target):
+                self.phase = Phase.HOLD
+            return self._toward(obs, target, -1.0)
+        return self._toward(obs, self._lift_path[-1], -1.0)
 
 
 def _axis_angle(axis, angle: float) -> np.ndarray:
