@@ -8,6 +8,11 @@ so a missing optional part (say, a package not built yet) is reported rather tha
   under zero torque on flat ground), ``sim.camera_frame_ms`` (one 96×54 forward or wrist
   frame with mask and depth), ``sim.world_reset_ms`` (``World.reset`` of a new seed),
   ``sim.world_build_ms`` (a new ``World``, robot loaded).
+- ``task``: ``bench.high_level_step_ms``, one 0.16 s high-level step of the benchmark task
+  (16 WBC ticks + physics, two degraded views, the ``thm`` classical policy), median over the
+  first 40 steps of an episode on flat ground (walking, then reaching), and its split
+  ``bench.step_physics_ms``, ``bench.step_control_ms``, ``bench.step_cameras_ms``,
+  ``bench.step_policy_ms`` (perception + planning); ``bench.episode_reset_ms``.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ SUITES = {
     "perception": "perception.bench:run_benchmarks",
     "controller": "devigrasp.perf_controller:run_benchmarks",
     "bench": "devigrasp.bench.perf:run_benchmarks",
+    "task": "devigrasp.perf:task_benchmarks",
 }
 
 
@@ -58,6 +64,39 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
         return out
     finally:
         world.close()
+
+
+def task_benchmarks(steps: int = 40) -> dict[str, float]:
+    from .grasps import grasps_for
+    from .policies import ClassicalGraspPolicy
+    from .task import GraspTask, TaskConfig
+
+    with GraspTask(TaskConfig(level="difficult", object="mug_classic_090")) as task:
+        t0 = time.perf_counter()
+        obs = task.reset(0)
+        reset_ms = (time.perf_counter() - t0) * 1e3
+        policy = ClassicalGraspPolicy("thm")
+        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+        rows = {k: [] for k in ("step", "physics", "control", "cameras", "policy")}
+        for _ in range(steps):
+            before = dict(task.timings)
+            t0 = time.perf_counter()
+            a = policy.act(obs)
+            t1 = time.perf_counter()
+            res = task.step(a)
+            t2 = time.perf_counter()
+            obs = res.observation
+            rows["step"].append((t2 - t0) * 1e3)
+            rows["policy"].append((t1 - t0) * 1e3)
+            for k in ("physics", "control", "cameras"):
+                rows[k].append(task.timings[f"{k}_ms"] - before[f"{k}_ms"])
+            if res.terminated or res.truncated:
+                break
+    out = {"bench.high_level_step_ms": float(np.median(rows["step"]))}
+    for k in ("physics", "control", "cameras", "policy"):
+        out[f"bench.step_{k}_ms"] = float(np.median(rows[k]))
+    out["bench.episode_reset_ms"] = reset_ms
+    return out
 
 
 def _load_suite(path: str):
