@@ -28,6 +28,7 @@ Scripts that call ``run_bench`` with workers must guard their entry point with
 from __future__ import annotations
 
 import importlib
+import json
 import multiprocessing as mp
 import os
 import signal
@@ -246,8 +247,6 @@ def execute(fn: Callable[[EpisodeSpec], EpisodeResult], spec: EpisodeSpec, entry
 
 
 def _check_json(record: Mapping[str, Any]) -> None:
-    import json  # noqa: PLC0415
-
     json.dumps(record, allow_nan=False)  # ValueError on NaN, TypeError on arrays etc.
 
 
@@ -477,6 +476,9 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
     with ResultStore(out) as store:
         update_run_json(out, config.fixed_settings(), {
             "config": config.to_dict(), "workers": workers, "ray": ray, "episodes_planned": len(plan)})
+        if store.torn_bytes and not quiet:
+            print(f"dropped a torn last line ({store.torn_bytes} bytes) of {store.path}, left by an interrupted "
+                  "run; that episode runs again", file=sys.stderr)
         planned_keys = {spec.key for spec, _ in plan}
         todo = [(spec, entry) for spec, entry in plan if spec.key not in store.keys]
         done = [r for r in store.records if r["key"] in planned_keys]

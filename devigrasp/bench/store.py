@@ -21,7 +21,7 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +65,8 @@ def read_records(out: str | os.PathLike) -> list[dict[str, Any]]:
 class ResultStore:
     """Append-only, crash-safe episode records of one results folder (see module docstring).
 
-    Use as a context manager; ``keys`` are the finished episodes, ``append`` adds one.
+    Use as a context manager; ``records`` and ``keys`` are the finished episodes, ``append``
+    adds one; ``torn_bytes`` is the size of the torn tail dropped on opening (0 if none).
     """
 
     def __init__(self, out: str | os.PathLike):
@@ -114,8 +115,6 @@ class ResultStore:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def __iter__(self) -> Iterator[dict[str, Any]]:
-        return iter(self.records)
 
 
 def _acquire_lock(path: Path):
