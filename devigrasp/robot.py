@@ -163,9 +163,10 @@ def rpy_to_matrix(rpy) -> np.ndarray:
 FORWARD_CAMERA = CameraMount(name="forward", link=TRUNK_LINK, xyz=(0.335, 0.0, 0.04), rpy=(0.0, 0.15, 0.0))
 """On the trunk's front face, pitched 0.15 rad down: sees table tops 0.25–0.75 m high from
 1.5 m away (vertical FOV ±21°) and the object until the wrist camera takes over up close."""
-WRIST_CAMERA = CameraMount(name="wrist", link=WRIST_LINK, xyz=(0.02, 0.0, 0.055), rpy=(0.0, 0.45, 0.0))
-"""On top of the Z1's last link, looking along the gripper and down at the space between the
-jaws (the jaw tips are ~0.2 m ahead)."""
+WRIST_CAMERA = CameraMount(name="wrist", link=WRIST_LINK, xyz=(0.0, 0.07, 0.01), rpy=(0.0, 0.0, -0.35))
+"""Beside the Z1's last link (7 cm to its left), toed in 0.35 rad to look through the side of
+the open jaws at the pinch point ~0.19 m ahead. A camera behind the gripper looking along it
+sees mostly the gripper stator; from the side it sees the object between the jaws."""
 
 
 @dataclass(frozen=True)
