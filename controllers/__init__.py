@@ -17,13 +17,19 @@ and applies the ``Actuation`` a controller returns.
 """
 
 from .command import Actuation, Command, CommandAccumulator
-from .errors import (ConfigError, ControllerError, FrameNotFound, NonFiniteState, QPFailure,
-                     TorqueLimitExceeded)
-from .state import RobotState
-from .model import RobotModel, RobotSpec, matrix_to_rpy, quat_to_matrix, rpy_to_matrix
+from .dls import ArmKinematics, DLSArmIK
+from .errors import (
+    ConfigError,
+    ControllerError,
+    FrameNotFound,
+    NonFiniteState,
+    QPFailure,
+    TorqueLimitExceeded,
+)
 from .gait import FootholdPlanner, GaitConfig, GaitScheduler, flat_ground, swing_point
 from .gripper import GripperConfig, GripperController
-from .dls import ArmKinematics, DLSArmIK
+from .model import RobotModel, RobotSpec, matrix_to_rpy, quat_to_matrix, rpy_to_matrix
+from .state import RobotState
 from .wbc import SafeHold, WBCConfig, WholeBodyController, WholeBodyQP
 
 __all__ = [

@@ -62,7 +62,6 @@ class ArmKinematics:
 
     def jacobian_aligned(self, q) -> np.ndarray:
         """6×6 Jacobian of the end-effector origin velocity and angular velocity in arm-base axes."""
-        pin = self.pin
         J = self.jacobian(q)
         R = self.fk(q)[:3, :3]
         return np.vstack([R @ J[:3], R @ J[3:]])

@@ -13,8 +13,8 @@ no foot is ever dropped or lifted mid-swing.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -79,7 +79,7 @@ class GaitConfig:
         return self.duty * self.period
 
     @classmethod
-    def stairs(cls) -> "GaitConfig":
+    def stairs(cls) -> GaitConfig:
         """Slower trot for stairs (ROBOT-NOTES): period 0.7 s, swing 0.28 s, lift before
         moving forward, apex at 40 %, clearance 0.10 m, footholds 9 cm from riser edges."""
         return cls(period=0.7, duty=0.6, step_height=0.10, apex_at=0.4, xy_delay=0.25, edge_clearance=0.09)

@@ -43,8 +43,8 @@ class GripperConfig:
 
 
 class GripperController:
-    def __init__(self, cfg: GripperConfig = GripperConfig(), dt: float = 0.01):
-        self.cfg = cfg
+    def __init__(self, cfg: GripperConfig | None = None, dt: float = 0.01):
+        self.cfg = cfg = cfg or GripperConfig()
         self.dt = dt
         self.closed = False
         self.open_angle = cfg.open_angle

@@ -25,7 +25,7 @@ from .errors import NonFiniteState
 class RobotState:
     """Mutable, preallocated snapshot of the robot at time ``t``."""
 
-    __slots__ = ("t", "base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "dq", "contacts")
+    __slots__ = ("base_ang_vel", "base_lin_vel", "base_pos", "base_quat", "contacts", "dq", "q", "t")
 
     def __init__(self, n_joints: int, n_feet: int = 4):
         self.t = 0.0
@@ -58,7 +58,7 @@ class RobotState:
         ]
         raise NonFiniteState(bad or ["t"])
 
-    def copy(self) -> "RobotState":
+    def copy(self) -> RobotState:
         out = RobotState(len(self.q), len(self.contacts))
         out.t = self.t
         for name in ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "dq", "contacts"):

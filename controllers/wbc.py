@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from .dls import ArmKinematics, DLSArmIK
 from .errors import ConfigError, QPFailure, TorqueLimitExceeded
 from .gait import FootholdPlanner, GaitConfig, GaitScheduler, HeightFn, flat_ground
 from .gripper import GripperConfig, GripperController
-from .model import RobotModel, rot_z, rpy_to_matrix, yaw_of
+from .model import RobotModel, rpy_to_matrix, yaw_of
 from .state import RobotState
 
 
@@ -81,8 +81,10 @@ class WBCConfig:
 class WholeBodyQP:
     """The QP alone: set targets, ``solve()`` → joint torques (controller order)."""
 
-    def __init__(self, model: RobotModel, cfg: WBCConfig = WBCConfig(), arm: str = "qp"):
+    def __init__(self, model: RobotModel, cfg: WBCConfig | None = None, arm: str = "qp"):
         import placo
+
+        cfg = cfg or WBCConfig()
 
         if arm not in ("qp", "dls"):
             raise ConfigError(f"arm must be 'qp' or 'dls', got {arm!r}")
@@ -253,7 +255,10 @@ class WholeBodyController:
             self.gait.cfg = gait
 
     def set_command(self, cmd: Command) -> None:
+        """Take a new command (held until the next one)."""
         self.command = cmd
+        if cmd.ee_pos is not None:
+            self._R_goal = rpy_to_matrix(*cmd.ee_rpy)
         self.gripper.command(cmd.gripper_closed, cmd.gripper_open_angle)
 
     def reset(self, state: RobotState) -> None:
@@ -325,11 +330,11 @@ class WholeBodyController:
         cy, sy = math.cos(g.yaw_ref), math.sin(g.yaw_ref)
         qp.trunk_pos.target_world = np.array([g.base_ref[0], g.base_ref[1], self._z_ref])
         qp.trunk_pos.dtarget_world = np.array([cy * g.v, sy * g.v, 0.0])
-        qp.trunk_ori.R_world_frame = rot_z(g.yaw_ref) @ rpy_to_matrix(0.0, self._pitch_ref, 0.0)
+        qp.trunk_ori.R_world_frame = rpy_to_matrix(0.0, self._pitch_ref, g.yaw_ref)
         qp.trunk_ori.omega_world = np.array([0.0, 0.0, g.omega])
         # arm
         if cmd.ee_pos is not None:
-            p_goal, R_goal = cmd.ee_pos, rpy_to_matrix(*cmd.ee_rpy)
+            p_goal, R_goal = cmd.ee_pos, self._R_goal
         else:
             p_goal, R_goal = self._home_ee
         p_ab, R_ab = m.arm_base_pose()
@@ -349,20 +354,25 @@ class WholeBodyController:
             ki = self.cfg.ee_integral
             if ki > 0.0:
                 # integral action as a set-point shift (world axes), for what the model lacks (a
-                # payload, friction): leaky, clamped, so a moving goal's lag barely winds it up
+                # payload, friction): leaky, clamped, so a moving goal's lag barely winds it up.
+                # Scalar arithmetic: this runs every tick.
                 T_ee = m.frame_pose(m.spec.ee_frame)
-                e_p = p_w - T_ee[:3, 3]
                 Re = R_target @ T_ee[:3, :3].T
-                e_r = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
-                dt, lk, cl = self.cfg.dt, 1.0 - self.cfg.dt * 0.2, self.cfg.ee_integral_clamp
-                self._ee_int = np.clip(lk * self._ee_int + ki * dt * e_p, -cl, cl)
-                self._ee_int_rot = np.clip(lk * self._ee_int_rot + ki * dt * e_r, -5 * cl, 5 * cl)
-                p_w = p_w + self._ee_int
-                th = float(np.linalg.norm(self._ee_int_rot))
+                gain, lk, cl = ki * self.cfg.dt, 1.0 - self.cfg.dt * 0.2, self.cfg.ee_integral_clamp
+                ip, ir = self._ee_int, self._ee_int_rot
+                e_r = (0.5 * (Re[2, 1] - Re[1, 2]), 0.5 * (Re[0, 2] - Re[2, 0]), 0.5 * (Re[1, 0] - Re[0, 1]))
+                for j in range(3):
+                    ip[j] = min(cl, max(-cl, lk * ip[j] + gain * (p_w[j] - T_ee[j, 3])))
+                    ir[j] = min(5 * cl, max(-5 * cl, lk * ir[j] + gain * e_r[j]))
+                p_w = p_w + ip
+                th = math.sqrt(ir[0] * ir[0] + ir[1] * ir[1] + ir[2] * ir[2])
                 if th > 1e-9:
-                    kx, ky, kz = self._ee_int_rot / th
-                    K = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
-                    R_target = (np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)) @ R_target
+                    x, y, z = ir[0] / th, ir[1] / th, ir[2] / th
+                    c, s_, v = math.cos(th), math.sin(th), 1.0 - math.cos(th)
+                    R_shift = np.array([[c + x * x * v, x * y * v - z * s_, x * z * v + y * s_],
+                                        [y * x * v + z * s_, c + y * y * v, y * z * v - x * s_],
+                                        [z * x * v - y * s_, z * y * v + x * s_, c + z * z * v]])
+                    R_target = R_shift @ R_target
             qp.ee_pos.target_world = p_w
             qp.ee_pos.dtarget_world = self._ab_vel
             qp.ee_ori.R_world_frame = R_target

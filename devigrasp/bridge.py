@@ -23,7 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from controllers import Actuation, ControllerError, RobotModel, RobotState, SafeHold, WholeBodyController
+from controllers import (
+    Actuation,
+    ControllerError,
+    RobotModel,
+    RobotState,
+    SafeHold,
+    WholeBodyController,
+)
 
 
 @dataclass

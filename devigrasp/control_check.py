@@ -30,14 +30,20 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from controllers import (Command, GaitConfig, RobotModel, WholeBodyController, matrix_to_rpy,
-                         quat_to_matrix)
+from controllers import (
+    Command,
+    GaitConfig,
+    RobotModel,
+    WholeBodyController,
+    matrix_to_rpy,
+    quat_to_matrix,
+)
 from controllers.model import rotation_angle, rpy_to_matrix, yaw_of
 
 DT = 0.01

@@ -18,7 +18,13 @@ import numpy as np
 
 
 def run_benchmarks(repeats: int = 50) -> dict[str, float]:
-    from controllers import ArmKinematics, Command, DLSArmIK, RobotModel, WholeBodyController
+    from controllers import (
+        ArmKinematics,
+        Command,
+        DLSArmIK,
+        RobotModel,
+        WholeBodyController,
+    )
 
     from .bridge import ControlBridge
     from .world import World, WorldConfig

@@ -4,10 +4,9 @@ controller, torques held). Each test states its scenario and tolerance."""
 import math
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
-from devigrasp.control_check import SCENARIOS, Scenario, run_scenario
+from devigrasp.control_check import SCENARIOS, run_scenario
 
 
 def test_stand_reach_tracks_ee_within_5mm_2deg():
@@ -115,7 +114,7 @@ def test_gripper_closes_on_object_with_bounded_torque_and_reports_holding():
         ctrl.set_command(Command(ee_pos=p_ab, ee_rpy=matrix_to_rpy(R_ab), gripper_closed=True))
         torques = []
         for k in range(100, 250):
-            act = bridge.tick(ctrl, k * 0.01)
+            bridge.tick(ctrl, k * 0.01)
             world.step(None)
             torques.append(abs(pb.getJointState(world.robot_id, world.joint_index("jointGripper"),
                                                 physicsClientId=c)[3]))

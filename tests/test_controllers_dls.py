@@ -1,5 +1,7 @@
 """DLS arm IK and Jacobians, on a fixed-base Z1 (the arm-only model) and the full B1 + Z1."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -34,7 +36,7 @@ def test_dls_converges_with_falling_error(arm):
         goal = arm.fk(_random_q(arm, rng) * 0.5 + q_home * 0.5)
         q, hist = ik.solve(goal, q_home, iters=100, tol=1e-4)
         assert hist[-1] < 1e-4, hist[-5:]
-        assert all(b <= a + 1e-12 for a, b in zip(hist, hist[1:])), "error must fall monotonically"
+        assert all(b <= a + 1e-12 for a, b in itertools.pairwise(hist)), "error must fall monotonically"
         assert np.allclose(arm.fk(q), goal, atol=1e-4)
 
 

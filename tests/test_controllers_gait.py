@@ -1,6 +1,5 @@
 """Gait clock, stand↔trot transitions, swing trajectories and the Raibert foothold planner."""
 
-import math
 
 import numpy as np
 import pytest
@@ -16,7 +15,9 @@ def test_swing_velocity_and_acceleration_are_derivatives_of_position():
     relative), it starts/ends at the lift-off/touchdown points and reaches the apex."""
     p0, p1, T = np.array([0.0, 0.0, 0.04]), np.array([0.1, 0.02, 0.06]), 0.2
     for apex_at, delay in ((0.5, 0.0), (0.4, 0.25)):
-        pos = lambda s: swing_point(p0, p1, 0.14, s, T, apex_at, delay)
+        def pos(s, apex_at=apex_at, delay=delay):
+            return swing_point(p0, p1, 0.14, s, T, apex_at, delay)
+
         assert np.allclose(pos(0.0)[0], p0) and np.allclose(pos(1.0)[0], p1)
         assert pos(apex_at)[0][2] == pytest.approx(0.14)
         h = 1e-5

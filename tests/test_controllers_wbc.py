@@ -8,8 +8,18 @@ import sys
 import numpy as np
 import pytest
 
-from controllers import (Command, GripperController, NonFiniteState, QPFailure, RobotModel, RobotState,
-                         SafeHold, TorqueLimitExceeded, WBCConfig, WholeBodyController)
+from controllers import (
+    Command,
+    GripperController,
+    NonFiniteState,
+    QPFailure,
+    RobotModel,
+    RobotState,
+    SafeHold,
+    TorqueLimitExceeded,
+    WBCConfig,
+    WholeBodyController,
+)
 from controllers.errors import ConfigError
 
 
@@ -57,7 +67,7 @@ def test_arm_base_frame_is_yaw_aligned_and_gravity_aligned(model):
     assert np.allclose(R[:, 2], [0, 0, 1])
     assert np.allclose(R[:, 0], [math.cos(0.8), math.sin(0.8), 0], atol=1e-12)
     assert np.allclose(p, model.frame_pose("link00")[:3, 3])
-    pw, Rw = model.arm_base_to_world([0.4, 0.0, 0.1], [0, 0, 0])
+    pw, _ = model.arm_base_to_world([0.4, 0.0, 0.1], [0, 0, 0])
     assert np.allclose(pw, p + R @ [0.4, 0.0, 0.1])
 
 
@@ -137,7 +147,7 @@ def test_controllers_import_no_simulator():
     code = ("import sys, controllers, controllers.interface; "
             "bad=[m for m in ('pybullet','devigrasp','perception','learning') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
