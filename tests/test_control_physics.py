@@ -75,12 +75,21 @@ def test_forced_qp_failures_fall_back_safely(monkeypatch):
         world.close()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", ["rough", "slope", "stairs"])
 def test_terrain_crossing_one_seed(name):
-    """Seed 0 of each bench terrain: 3 m crossed without a fall."""
+    """Seed 0 of each bench terrain (rough ±4 cm, 15° ramp to a 0.30 m landing, three 0.10 m
+    steps): 3 m crossed without a fall, lateral drift under 0.5 m (~3 s wall each)."""
     r = run_scenario(SCENARIOS[name], seed=0)
     assert r["crossed"] and not r["fell"], r
+    assert r["lateral_drift_m"] < 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rough", "slope", "stairs"])
+def test_terrain_crossing_ten_seeds(name):
+    """The control-check figure: rough and slope crossed with all 10 seeds, stairs with ≥ 8."""
+    crossed = sum(bool(run_scenario(SCENARIOS[name], seed=s)["crossed"]) for s in range(10))
+    assert crossed >= (8 if name == "stairs" else 10), crossed
 
 
 def test_gripper_closes_on_object_with_bounded_torque_and_reports_holding():
