@@ -5,9 +5,11 @@ Leg order everywhere here is the controller's, ``RobotSpec.leg_names`` (FL, FR, 
 
 Trot (defaults): period 0.5 s, duty 0.6, FL/RR at phase 0, FR/RL at phase 0.5, step height
 0.08 m. A leg is in stance while its phase ``(φ + offset) mod 1 < duty``. Because duty > 0.5
-there are two all-stance windows per cycle (φ ∈ [0, 1 − duty + ...)): the scheduler stops
-(trot → stand) only by freezing the clock inside one, and starts (stand → trot) from there, so
-no foot is ever dropped or lifted mid-swing.
+there are two all-stance windows per cycle, φ ∈ [0, duty − 0.5) and [0.5, duty) for the
+offsets (0, 0.5): the scheduler stops (trot → stand) only by freezing the clock at the start of
+one (once the ramped velocity is near zero), and starts (stand → trot) from there, so no foot is
+ever dropped or lifted mid-swing. Velocity and yaw-rate references ramp at ``accel`` and
+``yaw_accel``.
 """
 
 from __future__ import annotations

@@ -7,10 +7,13 @@ Tasks of the QP (ROBOT-NOTES, measured on this robot):
   ``weight_tangentials`` 1e-4, normal from the terrain), the contact switched off in swing;
 - trunk: position + orientation, soft (kp 400), with velocity feed-forward;
 - end effector (``grasp_point``): position + orientation, soft (weights 10 / 10, kp 200), with
-  the arm base's velocity fed forward — or, with ``arm="dls"``, an arm joint task (kp 200)
+  the arm base's velocity fed forward and a leaky integral set-point shift (3 /s, ≤ 4 cm) for
+  what the model lacks (a payload) — or, with ``arm="dls"``, an arm joint task (kp 200)
   tracking the DLS IK's joint targets instead;
-- posture: all joints, soft 1e-2 (kp 50);
-- torque limits (URDF efforts) and joint limits on.
+- posture: all joints, soft 1e-2 (kp 50); the gripper's entry follows its servo target;
+- torque limits (URDF efforts) and joint limits on, with braking rates of 200 (legs) and
+  50 rad/s² (arm) — placo's default of 1 rad/s² made every swing infeasible. The gripper is
+  servoed outside the QP (see ``controllers.gripper``), so the QP's model has its limits lifted.
 
 Every tick is checked: non-finite state → ``NonFiniteState``; a failed or non-finite solve →
 ``QPFailure`` (with the problem attached); a torque beyond its limit → ``TorqueLimitExceeded``.
