@@ -181,7 +181,10 @@ class WholeBodyQP:
         if self.fail_next:
             self.fail_next = False
             raise QPFailure("forced failure (test hook)", self.problem_snapshot())
-        res = self.solver.solve(False)
+        try:
+            res = self.solver.solve(False)
+        except RuntimeError as exc:  # placo raises for malformed problems (e.g. NaN in a task)
+            raise QPFailure(f"solver raised: {exc}", self.problem_snapshot()) from exc
         if not res.success:
             raise QPFailure("infeasible or solver error", self.problem_snapshot())
         tau = self._tau
