@@ -54,6 +54,20 @@ from ..task import ACTION_SCALE, StepObservation, normalize_action
 
 CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
 
+ESTIMATOR_OPTIONS = {
+    "ema": {"alpha": 0.3},
+    "kalman": {"r0": 0.045, "accel_std": 0.005},
+    "thm": {"inertia": 10.0},
+}
+"""Estimator settings for a static table-top target (what every row of the benchmark tracks
+until it is lifted). EMA keeps the paper's VBC+EMA α = 0.3. The Kalman filter's R₀ (0.045 m)
+matches the per-axis position jitter of the ``difficult`` level plus depth noise, and its
+acceleration noise is small (a static target). THM's recovery inertia 10 (``perception``
+defaults to 3) lets the persistent recovery hypothesis average longer. Measured with the
+analytic ball scene of ``perception.evaluate`` (12 episodes × 80 steps, RMSE after step 20,
+difficult): raw 6.3 cm, EMA 2.7, Kalman default 3.4 → 2.2 with these settings, THM default
+2.9 → 1.9."""
+
 
 class Phase(str, enum.Enum):
     APPROACH = "approach"
@@ -90,6 +104,14 @@ class ClassicalConfig:
     """[m] the arm has reached a waypoint when the measured EE is this close."""
     rotation_tolerance: float = 0.12
     """[rad]"""
+    converge_window: int = 5
+    converge_std: float = 0.006
+    """[m] ALIGN waits (standing) until the object estimate's std over the last
+    ``converge_window`` steps is below this, or ``max_align_steps`` have passed."""
+    max_align_steps: int = 18
+    blocked_steps: int = 6
+    """GRASP: the goal has sat on the grasp this many steps but the EE is not there: a jaw is
+    on the object (estimate off) -> retreat and re-plan."""
     close_steps: int = 3
     ready_position: tuple = (0.30, 0.0, 0.22)
     """[m] arm-base frame: where the gripper waits while the base approaches."""
@@ -125,7 +147,7 @@ class ClassicalGraspPolicy:
         if estimator != "oracle":
             from perception import make_estimator
 
-            self.estimator = make_estimator(estimator)
+            self.estimator = make_estimator(estimator, **ESTIMATOR_OPTIONS.get(estimator, {}))
         from controllers import ArmKinematics, DLSArmIK
 
         if urdf_path is None:
@@ -154,6 +176,8 @@ class ClassicalGraspPolicy:
         self._lost = 0
         self._retries = 0
         self._q_arm = self._q_home.copy()
+        self._align_hist = []
+        self._dwell = 0
         self.object_world = None
         self.last_estimate = None
         self.log = []
@@ -213,18 +237,22 @@ class ClassicalGraspPolicy:
         self._yaw_seen = True
 
     # -- planning --------------------------------------------------------------------------
-    def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray):
+    def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
+        """Best reachable candidate as ``(score, T_world_grasp_point, T_world_pregrasp, width,
+        index, yaw_flip)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
         from ..grasps import grasp_point_pose
 
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         ee = obs.ee_pose_arm_base[:3, 3]
         best = None
         yaws = [0.0, math.pi] if self.estimator is not None else [0.0]
+        if only is not None:
+            yaws = [only[1]]
         for dyaw in yaws:
             Tz = np.eye(4)
             Tz[:3, :3] = rpy_to_matrix(0.0, 0.0, dyaw)
             T_ab_obj = T_ab_inv @ T_obj @ Tz
-            for i in range(len(self.grasps.widths)):
+            for i in (range(len(self.grasps.widths)) if only is None else [only[0]]):
                 width = float(self.grasps.widths[i])
                 T_pinch = self.grasps.poses[i].copy()
                 T_pinch[:3, 3] -= self.cfg.fixed_jaw_clearance * T_pinch[:3, 2]  # gripper toward the fixed jaw
@@ -250,7 +278,7 @@ class ClassicalGraspPolicy:
                 if self._reach(pre, q) is None:
                     continue
                 T_w = obs.arm_base_world
-                best = (score, T_w @ T_gp, T_w @ pre, width, i)
+                best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw)
         return best
 
     def _reach(self, T_goal, q0):
@@ -329,6 +357,12 @@ class ClassicalGraspPolicy:
         k = 1.0 if tight else 2.0
         return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * k and ang < self.cfg.rotation_tolerance * k
 
+    def _goal_dwell(self, obs: StepObservation, T_world_target: np.ndarray) -> int:
+        """Steps the commanded goal has sat on ``T_world_target`` (the arm had time to get there)."""
+        on = np.linalg.norm(obs.ee_goal[:3] - (np.linalg.inv(obs.arm_base_world) @ T_world_target)[:3, 3]) < 1e-3
+        self._dwell = self._dwell + 1 if on else 0
+        return self._dwell
+
     def _stalled(self, obs: StepObservation) -> bool:
         """The measured EE has stopped moving (blocked by contact) for 3 steps."""
         p = obs.ee_pose_arm_base[:3, 3].copy()
@@ -385,7 +419,10 @@ class ClassicalGraspPolicy:
         if self.phase == Phase.ALIGN:
             self._counter += 1
             settled = abs(obs.base_velocity[0]) < 0.03 and abs(obs.base_velocity[1]) < 0.05
-            if self._counter < 3 or (not settled and self._counter < 10):
+            self._align_hist.append(self.object_world[:3, 3].copy())
+            recent = np.array(self._align_hist[-cfg.converge_window:])
+            converged = len(recent) >= cfg.converge_window and float(recent.std(axis=0).max()) < cfg.converge_std
+            if self._counter < 3 or ((not settled or not converged) and self._counter < cfg.max_align_steps):
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             plan = self._plan_grasp(obs, self.object_world)
             if plan is None:
@@ -396,15 +433,22 @@ class ClassicalGraspPolicy:
                 self.phase = Phase.APPROACH
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+            self._align_hist = []
             self.phase = Phase.PREGRASP
             self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm)")
 
         if self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
-            if np.linalg.norm(self.object_world[:3, 3] - self._plan_origin) > cfg.replan_distance:
-                plan = self._plan_grasp(obs, self.object_world)
+            moved = np.linalg.norm(self.object_world[:3, 3] - self._plan_origin)
+            limit = cfg.replan_distance if self.phase == Phase.PREGRASP else 2 * cfg.replan_distance
+            if moved > limit:
+                # the same candidate on the moved estimate first (hysteresis: no hopping between
+                # near-equal candidates on every noisy step), a full re-plan only if it is lost
+                plan = self._plan_grasp(obs, self.object_world, only=self._plan[4:6])
+                if plan is None:
+                    plan = self._plan_grasp(obs, self.object_world)
                 if plan is not None:
                     self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
-                    self.log.append(f"{obs.step}: estimate moved: re-planned to candidate {plan[4]}")
+                    self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm: re-planned (candidate {plan[4]})")
 
         g_open = self._open_command()
         if self.phase == Phase.PREGRASP:
@@ -417,6 +461,14 @@ class ClassicalGraspPolicy:
             target = self._plan[1]
             if self._reached(obs, target, tight=True) or (self._reached(obs, target) and self._stalled(obs)):
                 self.phase, self._counter = Phase.CLOSE, 0
+            elif self._goal_dwell(obs, target) >= cfg.blocked_steps:
+                # blocked short of the grasp (a jaw landed on the object: the estimate is off)
+                if self._retries < cfg.max_retries:
+                    self._retries += 1
+                    self.phase = Phase.RETREAT
+                    self.log.append(f"{obs.step}: blocked short of the grasp: retreat and re-plan")
+                else:
+                    self.phase, self._counter = Phase.CLOSE, 0
             return self._toward(obs, target, g_open)
 
         if self.phase == Phase.CLOSE:
