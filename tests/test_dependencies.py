@@ -1,0 +1,57 @@
+"""The dependency arrows of DESIGN §1: perception ← nothing of ours; controllers ← nothing of
+ours; learning ← perception only; and only devigrasp imports the simulator.
+
+Each package (with its submodules) is imported in a fresh interpreter and the top-level
+modules it pulled in are checked against what it must not touch.
+"""
+
+from __future__ import annotations
+
+import json
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+OURS = ("devigrasp", "controllers", "perception", "learning")
+FORBIDDEN = {
+    "perception": {"pybullet", "torch", "placo", "pinocchio", "gymnasium", "ray", *OURS} - {"perception"},
+    "controllers": {"pybullet", "torch", "gymnasium", "ray", "devigrasp", "perception", "learning"},
+    "learning": {"pybullet", "devigrasp", "controllers"},
+}
+
+
+def _submodules(package: str) -> list[str]:
+    path = ROOT / package
+    mods = [package]
+    for info in pkgutil.walk_packages([str(path)], prefix=f"{package}."):
+        if not info.name.split(".")[-1].startswith("_") or info.ispkg:
+            mods.append(info.name)
+    return mods
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_package_imports_only_what_it_may(package):
+    mods = [m for m in _submodules(package) if not m.endswith("__main__")]
+    code = (
+        "import sys, json, importlib\n"
+        f"mods = {mods!r}\n"
+        "skipped = []\n"
+        "for m in mods:\n"
+        "    try:\n"
+        "        importlib.import_module(m)\n"
+        "    except ImportError as exc:\n"
+        "        if getattr(exc, 'name', None) in ('torch', 'ray'):\n"
+        "            skipped.append(m)  # an optional extra that is not installed\n"
+        "        else:\n"
+        "            raise\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    loaded = set(json.loads(out.stdout.strip().splitlines()[-1]))
+    bad = sorted(loaded & FORBIDDEN[package])
+    assert not bad, f"{package} pulled in {bad}"
