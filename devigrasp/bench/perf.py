@@ -4,9 +4,8 @@
 - ``bench.summary_ms``: summary rows and ``table.md`` of 1,000 episodes.
 - ``bench.report_ms``: the whole ``devigrasp report`` of 1,000 episodes, PNGs included.
 - ``bench.pool_overhead_ms``: start two worker processes, run 4 instant episodes, stop them.
-- ``bench.high_level_step_ms``: one high-level step of the real task, when the task module
-  provides ``HOOKS``' function (``devigrasp.task:perf_high_level_step_ms() -> float``);
-  left out until it does.
+- ``bench.high_level_step_ms`` (one high-level step of the real task) comes from the ``task``
+  suite of ``devigrasp perf`` (``devigrasp.perf.task_benchmarks``).
 
 ``python -m devigrasp.bench.perf --speedup [--workers 2 --episodes 16 --work 2500]`` times a
 fixed set of CPU-bound synthetic episodes (``busy_episode``, ~0.3 s each here) serially and
@@ -16,7 +15,6 @@ on the pool, and prints both wall times and their ratio.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import shutil
@@ -28,9 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from .spec import EpisodeResult, EpisodeSpec
-
-HOOKS = {"bench.high_level_step_ms": "devigrasp.task:perf_high_level_step_ms"}
-"""Entries measured by the task's own code: ``name -> "module:function"`` returning the figure."""
 
 BUSY_WORK_ENV = "DEVIGRASP_BUSY_WORK"
 
@@ -107,13 +102,6 @@ def run_benchmarks(repeats: int = 50) -> dict[str, float]:
         out["bench.pool_overhead_ms"] = _median_ms(lambda: run_specs(tasks, cfg.episode_fn, workers=2), 3)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    for name, path in HOOKS.items():
-        module, _, attr = path.partition(":")
-        try:
-            fn = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError):
-            continue  # not provided (yet)
-        out[name] = float(fn())
     return out
 
 
