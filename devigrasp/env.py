@@ -45,7 +45,7 @@ from gymnasium import spaces
 
 from controllers.model import matrix_to_rpy
 
-from .task import FAILURE_REASONS, GraspTask, TaskConfig
+from .task import GraspTask, TaskConfig
 
 CATEGORY_ORDER = ("bowl", "ball", "box", "bottle", "mug", "tool")
 N_JOINTS = 19

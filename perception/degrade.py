@@ -27,7 +27,6 @@ SeedSequence (~12 µs) and the reason each operator can have its own stream with
 from __future__ import annotations
 
 import dataclasses
-import math
 import zlib
 from dataclasses import dataclass
 from typing import Iterable, Mapping

@@ -14,7 +14,6 @@ measurement. ``oracle`` is not here: it needs the simulator's true pose.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence

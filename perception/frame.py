@@ -11,7 +11,6 @@ A depth pixel is *valid* when it is finite and 0 < z <= :data:`MAX_VALID_DEPTH`;
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
