@@ -63,6 +63,8 @@ class WBCConfig:
     """[rad/s²] braking the joint-limit constraint may assume (legs)"""
     qdd_safe_arm: float = 50.0
     """[rad/s²] (arm)"""
+    arm_limit_margin: float = 0.03
+    """[rad] the QP keeps the arm joints this far inside their URDF limits"""
     weight_tangentials: float = 1e-4
     torque_tolerance: float = 1.02
     """a torque beyond ``limit·tolerance`` raises ``TorqueLimitExceeded``"""
@@ -101,6 +103,20 @@ class WholeBodyQP:
         # The gripper is servoed outside the QP: its limits (it rests at its upper limit 0 when
         # closed) must not constrain the QP, which made every swing infeasible.
         model.robot.set_joint_limits(sp.gripper_joint, -100.0, 100.0)
+        # The QP brakes the arm ``arm_limit_margin`` inside the URDF limits: at the URDF limit
+        # itself the simulator's hard stop jolts the joint velocity and the next QP, whose
+        # braking constraint then cannot be met, is infeasible (seen lifting with joint 4 at
+        # 1.52 rad).
+        self._limits = {}
+        for n in model.joint_names:
+            if n == sp.gripper_joint:
+                continue
+            i = model.joint(n)
+            margin = cfg.arm_limit_margin if n in sp.arm_joints else 0.0
+            lo, hi = float(model.lower[i]) + margin, float(model.upper[i]) - margin
+            model.robot.set_joint_limits(n, lo, hi)
+            qdd = cfg.qdd_safe_arm if n in sp.arm_joints else cfg.qdd_safe_legs
+            self._limits[n] = (i, lo, hi, lo, hi, 2.0 * qdd)  # index, QP limits, limits in force, 2·q̈_safe
         # placo's joint-limit constraint bounds the velocity toward a limit to √(2·Δq·q̈_safe);
         # its default q̈_safe = 1 rad/s² caps a swinging calf at ~1.3 rad/s and made swings
         # infeasible. Braking rates the actuators can deliver:
@@ -175,6 +191,27 @@ class WholeBodyQP:
             "q": np.array(r.state.q).tolist(),
             "qd": np.array(r.state.qd).tolist(),
         }
+
+    def relax_limits(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
+        """Widen a joint's QP limits to include its current position when it is at or beyond them.
+
+        A joint at a limit with velocity toward it (pushed there by contact, a straightened leg,
+        an overshooting wrist) makes placo's braking constraint demand more deceleration than
+        the torque limits allow: the QP is infeasible every tick after, and the safe
+        fallback's held torques then fling the arm. With the limit moved to where the joint
+        can still brake (v² / 2q̈_safe beyond it), the QP stays feasible and the tasks bring
+        the joint back; the limit snaps back once the joint is inside.
+        """
+        robot = self.model.robot
+        for n, (i, lo, hi, cur_lo, cur_hi, brake) in self._limits.items():
+            qi = float(q[i])
+            v = 0.0 if dq is None else float(dq[i])
+            stop = v * v / brake + 0.01
+            new_lo = min(lo, qi - (stop if v < 0 else 0.01)) if qi - lo < stop else lo
+            new_hi = max(hi, qi + (stop if v > 0 else 0.01)) if hi - qi < stop else hi
+            if new_lo != cur_lo or new_hi != cur_hi:
+                robot.set_joint_limits(n, new_lo, new_hi)
+                self._limits[n] = (i, lo, hi, new_lo, new_hi, brake)
 
     def solve(self) -> np.ndarray:
         """Solve the QP at the model's current state; returns torques (controller order)."""
@@ -398,6 +435,7 @@ class WholeBodyController:
                 qp.arm_joints.set_joint(n, float(v))
         g_target, g_torque = self.gripper.update(state.q[m.gripper_idx], state.dq[m.gripper_idx])
         qp.posture.set_joint(m.spec.gripper_joint, g_target)
+        qp.relax_limits(state.q, state.dq)
         t1 = time.perf_counter()
         tau = qp.solve()
         t2 = time.perf_counter()

@@ -191,7 +191,16 @@ class RobotDescription:
     arm_home: dict[str, float] = field(default_factory=dict)
     """Per arm joint [rad]: (0, 0.6, -0.9, 0.3, 0, 0)."""
     stand_height: float = 0.50
-    """Trunk height over flat ground in the stand pose [m] (measured, not derived)."""
+    """Trunk height the controller holds over flat ground [m] (ROBOT-NOTES: ≈ 0.50)."""
+
+    @property
+    def spawn_height(self) -> float:
+        """Trunk height [m] at which the stand pose's foot spheres just touch flat ground:
+        thigh and calf are 0.35 m each, so 0.35·(cos q_thigh + cos(q_thigh + q_calf)) + r
+        (0.528 m for thigh 0.8, calf -1.6); the controller then settles to ``stand_height``."""
+        thigh = self.stand_leg_pose["FR_thigh_joint"]
+        calf = self.stand_leg_pose["FR_calf_joint"]
+        return 0.35 * (math.cos(thigh) + math.cos(thigh + calf)) + self.foot_radius
     cameras: tuple[CameraMount, ...] = (FORWARD_CAMERA, WRIST_CAMERA)
     arm_base_offset: tuple[float, float, float] = (0.35, 0.0, 0.09)
     """Position of the arm base (``link00``) in the trunk frame [m]."""

@@ -239,7 +239,7 @@ class ClassicalGraspPolicy:
     # -- planning --------------------------------------------------------------------------
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
         """Best reachable candidate as ``(score, T_world_grasp_point, T_world_pregrasp, width,
-        index, yaw_flip)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
+        index, yaw_flip, q_grasp)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
         from ..grasps import grasp_point_pose
 
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
@@ -278,7 +278,7 @@ class ClassicalGraspPolicy:
                 if self._reach(pre, q) is None:
                     continue
                 T_w = obs.arm_base_world
-                best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw)
+                best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw, q)
         return best
 
     def _reach(self, T_goal, q0):
@@ -307,7 +307,8 @@ class ClassicalGraspPolicy:
                 T = np.eye(4)
                 T[:3, :3] = R
                 T[:3, 3] = [x, G[1, 3], z]
-                if self._reach(T, self._q_home) is not None:
+                q = self._reach(T, self._plan[6])
+                if q is not None and _inside_limits(q, self.ik.arm, margin=0.08):
                     return obs.arm_base_world @ T
         T = G.copy()
         T[2, 3] = z
@@ -322,8 +323,8 @@ class ClassicalGraspPolicy:
         """
         T_ab = obs.arm_base_world
         T_ab_inv = np.linalg.inv(T_ab)
-        q0 = self._reach(T_ab_inv @ T_from, self._q_home)
-        q1 = self._reach(T_ab_inv @ T_to, q0 if q0 is not None else self._q_home)
+        q0 = self._reach(T_ab_inv @ T_from, self._plan[6])  # seeded by the grasp's own IK
+        q1 = self._reach(T_ab_inv @ T_to, q0 if q0 is not None else self._plan[6])
         if q0 is None or q1 is None:
             return [T_to]
         dist = np.linalg.norm(T_to[:3, 3] - T_from[:3, 3])
@@ -514,6 +515,11 @@ class ClassicalGraspPolicy:
                 self.phase = Phase.HOLD
             return self._toward(obs, target, -1.0)
         return self._toward(obs, self._lift_path[-1], -1.0)
+
+
+def _inside_limits(q: np.ndarray, arm, margin: float) -> bool:
+    """All joints at least ``margin`` [rad] inside their limits (a pose with room to carry)."""
+    return bool(np.all(q > arm.lower + margin) and np.all(q < arm.upper - margin))
 
 
 def _axis_angle(axis, angle: float) -> np.ndarray:

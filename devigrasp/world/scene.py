@@ -254,7 +254,7 @@ class World:
         c, s = math.cos(yaw), math.sin(yaw)
         xs = x + c * hips[:, 0] - s * hips[:, 1]
         ys = y + s * hips[:, 0] + c * hips[:, 1]
-        return self.robot.stand_height + float(np.max(self.terrain.height(xs, ys)))
+        return self.robot.spawn_height + float(np.max(self.terrain.height(xs, ys)))
 
     def reset_robot(self, position, yaw: float) -> None:
         """Place the robot in the stand pose with the arm home, at rest."""
