@@ -1,0 +1,752 @@
+"""``devigrasp train teacher|student --config FILE --out DIR``: train the learned policies.
+
+The simulator side of ``learning`` (DESIGN §1: ``learning`` never imports PyBullet): rollout
+workers that own a ``GraspTask`` / the Gymnasium env, the classical ``oracle`` as the expert that
+labels any visited state, and the training loops over ``learning``'s networks and losses.
+
+Teacher (``kind: teacher``)
+    1. ``bc``: DAgger with the ``oracle`` as the expert, on privileged features only (no camera
+       rendering). Iteration 0 (β = 1) is plain behaviour cloning on oracle episodes; later
+       iterations execute the teacher with probability 1 − β and label its states with the
+       oracle run alongside. ``bc.iterations: 1`` is pure BC.
+    2. ``ppo``: PPO fine-tuning in ``devigrasp/DeViGrasp-v0`` with the env's documented reward
+       (approach −0.5·d, lift increments, +1 per held step, +10 success, −0.02·‖Δa‖₁ action
+       rate, −5 failure), a critic warm-up and a decaying BC term toward the oracle's labels on
+       the rollout states (``learning.ppo``).
+Student (``kind: student``)
+    ``dagger``: rollouts under the configured degradation (``difficult``), labelled by the
+    teacher checkpoint (``labeler: teacher``) or the ``oracle`` (``labeler: oracle``), MSE on
+    whole episodes (the GRU runs from a zero state per episode), aggregated, retrained.
+
+``DIR`` gets ``config.json`` (the resolved config), ``log.csv`` (one row per iteration),
+``curves.png``, ``<kind>.pt`` + ``<kind>.json`` (the checkpoint, its JSON saying how it was
+made), ``state.pt`` / ``state.json`` (to ``--resume``) and ``data/`` (the aggregated episodes,
+compressed, so a resumed DAgger keeps its data).
+
+Workers: ``--workers N`` processes (spawned; each owns one world and uses one torch thread);
+``--workers 1`` runs everything in this process.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing.connection import wait
+from pathlib import Path
+
+import numpy as np
+
+KINDS = ("teacher", "student")
+
+
+# ------------------------------------------------------------------------------------ config
+
+@dataclass(frozen=True)
+class DaggerSection:
+    iterations: int = 4
+    episodes: int = 40
+    """Episodes collected per iteration."""
+    beta0: float = 1.0
+    decay: float = 0.5
+    epochs: int = 4
+    """Passes over the aggregate after each iteration."""
+    batch: int = 256
+    """Steps (teacher) or whole episodes (student) per gradient step."""
+    learning_rate: float = 1e-3
+    max_dataset_steps: int | None = None
+    """Cap on the aggregate (oldest episodes dropped); None keeps everything."""
+
+
+@dataclass(frozen=True)
+class PPOSection:
+    iterations: int = 0
+    steps_per_worker: int = 128
+    learning_rate: float = 1e-4
+    epochs: int = 4
+    minibatches: int = 4
+    clip: float = 0.2
+    value_clip: float = 0.2
+    value_coef: float = 1.0
+    entropy_coef: float = 0.0
+    gamma: float = 0.99
+    lam: float = 0.95
+    max_grad_norm: float = 1.0
+    bc_coef: float = 0.5
+    bc_decay: float = 0.97
+    critic_warmup: int = 2
+    init_log_std: float = -1.6
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    kind: str = "teacher"
+    seed: int = 0
+    terrain: str = "flat"
+    objects: str = "seen"
+    level: str = "none"
+    """Degradation level of the rollouts (the teacher ignores the views: ``none``)."""
+    max_steps: int = 150
+    model: dict = field(default_factory=dict)
+    """``learning.teacher.TeacherConfig`` or ``learning.student.StudentConfig`` fields."""
+    dagger: DaggerSection = DaggerSection()
+    ppo: PPOSection = PPOSection()
+    labeler: str = "oracle"
+    """Student: ``oracle`` or ``teacher`` (then ``teacher_checkpoint``)."""
+    teacher_checkpoint: str | None = None
+    seed_offset: int = 10_000_000
+    """Training episode seeds start here (the bench draws its own)."""
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown kind {self.kind!r}; valid: {', '.join(KINDS)}")
+        if self.labeler not in ("oracle", "teacher"):
+            raise ValueError(f"unknown labeler {self.labeler!r}; valid: oracle, teacher")
+        if self.labeler == "teacher" and not self.teacher_checkpoint:
+            raise ValueError("labeler 'teacher' needs teacher_checkpoint")
+        if self.kind == "teacher" and self.labeler != "oracle":
+            raise ValueError("the teacher is labelled by the oracle")
+        if self.dagger.iterations < 0 or self.dagger.episodes < 1 or self.ppo.iterations < 0:
+            raise ValueError("iterations must be >= 0 and episodes >= 1")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(d) - known - {"comment"})
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}; valid: {', '.join(sorted(known))}")
+        d.pop("comment", None)
+        if "dagger" in d:
+            d["dagger"] = DaggerSection(**d["dagger"])
+        if "ppo" in d:
+            d["ppo"] = PPOSection(**d["ppo"])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def load_config(path, kind: str) -> TrainConfig:
+    doc = json.loads(Path(path).read_text())
+    doc.setdefault("kind", kind)
+    cfg = TrainConfig.from_dict(doc)
+    if cfg.kind != kind:
+        raise ValueError(f"{path} configures a {cfg.kind!r}, not a {kind!r}")
+    return cfg
+
+
+# ----------------------------------------------------------------------------------- workers
+
+def _state_bytes(net) -> bytes:
+    import torch
+
+    buf = io.BytesIO()
+    torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, buf)
+    return buf.getvalue()
+
+
+def _load_bytes(net, data: bytes) -> None:
+    import torch
+
+    net.load_state_dict(torch.load(io.BytesIO(data), map_location="cpu", weights_only=True))
+
+
+class Worker:
+    """One process's simulator: a ``GraspTask`` for labelled episodes, an env for PPO."""
+
+    def __init__(self, cfg: TrainConfig, worker_id: int = 0):
+        import torch
+
+        torch.set_num_threads(1)
+        self.cfg, self.id = cfg, worker_id
+        self._nets: dict = {}
+        self._teacher = None
+        self._env = None
+
+    # -- networks ---------------------------------------------------------------------------
+    def _net(self, kind: str, model_cfg: dict, state: bytes | None):
+        from learning import checkpoint as ckpt
+
+        key = (kind, json.dumps(model_cfg, sort_keys=True))
+        if key not in self._nets:
+            self._nets[key] = ckpt.build(kind, model_cfg).eval()
+        net = self._nets[key]
+        if state is not None:
+            _load_bytes(net, state)
+        return net
+
+    def _expert(self):
+        if self.cfg.labeler == "teacher":
+            if self._teacher is None:
+                from learning.policies import load_network
+
+                self._teacher = load_network(self.cfg.teacher_checkpoint, "teacher")[0]
+            from learning.policies import TeacherPolicy
+
+            return TeacherPolicy(self._teacher)
+        from .policies.classical import ClassicalGraspPolicy
+
+        return ClassicalGraspPolicy("oracle")
+
+    # -- labelled episodes (BC / DAgger) ----------------------------------------------------
+    def episode(self, seed: int, obj: str, beta: float, learner: bytes | None, model_cfg: dict) -> dict:
+        """One episode executing the expert w.p. ``beta`` per step (else the learner),
+        recording the learner kind's features and the expert's label at every step."""
+        import torch
+
+        from learning.features import StudentFeaturizer, TeacherFeaturizer
+        from learning.policies import StudentPolicy, TeacherPolicy
+
+        from .episode import get_task
+        from .grasps import grasps_for
+
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        task = get_task(cfg.terrain, cfg.level, obj, cfg.max_steps)
+        task.config = replace(task.config, render_views=cfg.kind == "student")
+        obs = task.reset(seed, object_name=obj)
+        grasps = grasps_for(task.object_spec)
+        size = task.object_spec.size
+        expert = self._expert()
+        expert.reset(obs, grasps, size)
+        policy = None
+        if learner is not None and beta < 1.0:
+            net = self._net(cfg.kind, model_cfg, learner)
+            policy = TeacherPolicy(net) if cfg.kind == "teacher" else StudentPolicy(net, max_steps=cfg.max_steps)
+            policy.reset(obs, grasps, size)
+        if cfg.kind == "teacher":
+            feat = TeacherFeaturizer(n_grasps=model_cfg.get("n_grasps", 64), max_steps=cfg.max_steps)
+            feat.reset(obs, grasps, size, obs.object_category)
+        else:
+            feat = StudentFeaturizer(window=model_cfg.get("window", 4), max_steps=cfg.max_steps)
+        rng = np.random.default_rng([seed, 7])
+        steps, result, n_expert = [], None, 0
+        with torch.no_grad():
+            for _ in range(cfg.max_steps):
+                f = feat(obs)
+                label = np.asarray(expert.act(obs), np.float32)
+                f["label"] = label
+                if policy is not None:
+                    mine = np.asarray(policy.act(obs), np.float32)
+                    a = label if rng.random() < beta else mine
+                else:
+                    a = label
+                n_expert += int(a is label)
+                steps.append(f)
+                result = task.step(np.clip(a, -1.0, 1.0))
+                obs = result.observation
+                if result.terminated or result.truncated:
+                    break
+        ep = {k: np.stack([s[k] for s in steps]) for k in steps[0] if k != "held"}
+        success = bool(result is not None and result.success)
+        stats = {"success": success, "steps": len(steps), "object": obj, "seed": seed, "beta": beta,
+                 "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
+                 "reason": None if success else (result.failure_reason or "timeout")}
+        return {"episode": ep, "stats": stats}
+
+    # -- PPO rollouts -----------------------------------------------------------------------
+    def _env_reset(self):
+        from learning.features import TeacherFeaturizer
+
+        env = self._env
+        env.reset()
+        u = env.unwrapped
+        self._oracle = self._expert()
+        self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
+        self._feat = TeacherFeaturizer(max_steps=self.cfg.max_steps)
+        self._feat.reset(u.task_observation, u.grasps, u.task.object_spec.size, u.task_observation.object_category)
+        self._ret = 0.0
+        self._len = 0
+
+    def ppo_chunk(self, state: bytes, model_cfg: dict, T: int) -> dict:
+        import gymnasium as gym
+        import torch
+
+        from learning.policies import as_batch
+
+        from . import env as _env  # noqa: F401  (registers the id)
+
+        cfg = self.cfg
+        if self._env is None:
+            self._env = gym.make("devigrasp/DeViGrasp-v0", terrain=cfg.terrain, level="none",
+                                 objects=cfg.objects, max_steps=cfg.max_steps)
+            u = self._env.unwrapped
+            u.task.config = replace(u.task.config, render_views=False)  # the teacher reads no views
+            self._env.reset(seed=cfg.seed * 1000 + self.id + 1)
+            self._env_reset()
+        net = self._net("teacher", model_cfg, state)
+        u = self._env.unwrapped
+        keys = ("obs", "actions", "logp", "values", "rewards", "dones", "timeouts", "timeout_values", "labels")
+        buf = {k: [] for k in keys}
+        finished = []
+        with torch.no_grad():
+            for _ in range(T):
+                f = self._feat(u.task_observation)
+                b = as_batch(f)
+                dist = net.distribution(b)
+                a = dist.sample()[0]
+                logp = float(dist.log_prob(a).sum())
+                v = float(net.value(b)[0])
+                label = np.asarray(self._oracle.act(u.task_observation), np.float32)
+                _, r, term, trunc, info = self._env.step(np.clip(a.numpy(), -1.0, 1.0))
+                self._ret += r
+                self._len += 1
+                tv = 0.0
+                if trunc and not term:
+                    tv = float(net.value(as_batch(self._feat(u.task_observation)))[0])
+                for k, x in zip(keys, (f, a.numpy(), logp, v, r, float(term or trunc), float(trunc and not term), tv, label)):
+                    buf[k].append(x)
+                if term or trunc:
+                    finished.append({"return": self._ret, "steps": self._len, "success": bool(info.get("success"))})
+                    self._env_reset()
+            last_value = float(net.value(as_batch(self._feat(u.task_observation)))[0])
+        out = {k: np.asarray(buf[k], np.float32) for k in keys if k != "obs"}
+        out["obs"] = {k: np.stack([o[k] for o in buf["obs"]]).astype(np.float32) for k in buf["obs"][0]}
+        out["last_value"] = last_value
+        out["finished"] = finished
+        return out
+
+
+def _worker_main(conn, cfg_dict: dict, worker_id: int) -> None:
+    w = Worker(TrainConfig.from_dict(cfg_dict), worker_id)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        name, kwargs = msg
+        try:
+            conn.send(("ok", getattr(w, name)(**kwargs)))
+        except Exception as exc:  # hand the error to the parent, keep serving
+            import traceback
+
+            conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+class WorkerGroup:
+    """``n`` spawned workers (or this process for ``n <= 1``); ``map(calls)`` runs
+    ``(method, kwargs)`` calls on whichever worker is free, results in call order."""
+
+    def __init__(self, cfg: TrainConfig, n: int):
+        self.n = max(1, int(n))
+        self.local = Worker(cfg) if self.n == 1 else None
+        self.procs, self.conns = [], []
+        if self.n > 1:
+            ctx = mp.get_context("spawn")
+            for i in range(self.n):
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=_worker_main, args=(child, cfg.to_dict(), i), daemon=True)
+                p.start()
+                self.procs.append(p)
+                self.conns.append(parent)
+
+    def map(self, calls, on_result=None) -> list:
+        if self.local is not None:
+            out = []
+            for name, kw in calls:
+                out.append(getattr(self.local, name)(**kw))
+                if on_result:
+                    on_result(out[-1])
+            return out
+        results = [None] * len(calls)
+        pending = list(enumerate(calls))
+        busy = {}
+        for conn in self.conns:
+            if pending:
+                i, c = pending.pop(0)
+                conn.send(c)
+                busy[conn] = i
+        while busy:
+            for conn in wait(list(busy)):
+                status, value = conn.recv()
+                i = busy.pop(conn)
+                if status == "error":
+                    raise RuntimeError(f"training worker failed: {value}")
+                results[i] = value
+                if on_result:
+                    on_result(value)
+                if pending:
+                    j, c = pending.pop(0)
+                    conn.send(c)
+                    busy[conn] = j
+        return results
+
+    def each(self, name: str, kwargs_list) -> list:
+        """One call per worker (worker ``i`` gets ``kwargs_list[i]``): sticky state (PPO envs)."""
+        if self.local is not None:
+            return [getattr(self.local, name)(**kwargs_list[0])]
+        for conn, kw in zip(self.conns, kwargs_list):
+            conn.send((name, kw))
+        out = []
+        for conn in self.conns:
+            status, value = conn.recv()
+            if status == "error":
+                raise RuntimeError(f"training worker failed: {value}")
+            out.append(value)
+        return out
+
+    def close(self) -> None:
+        for conn in self.conns:
+            try:
+                conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+
+# ------------------------------------------------------------------------------------- logs
+
+LOG_FIELDS = ("time_s", "phase", "iteration", "episodes", "env_steps", "dataset_steps", "beta",
+              "success_rate", "mean_return", "mean_length", "loss", "value", "surrogate", "bc",
+              "approx_kl", "std", "collect_s", "train_s", "env_steps_per_s", "samples_per_s")
+
+
+class RunLog:
+    def __init__(self, path: Path):
+        self.path = path
+        new = not path.exists()
+        self.f = path.open("a", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=LOG_FIELDS, extrasaction="ignore")
+        if new:
+            self.w.writeheader()
+
+    def row(self, **kw) -> None:
+        self.w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in kw.items()})
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
+    """Learning curves from ``log.csv``: loss and success rate per phase over env steps."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    rows = list(csv.DictReader(log_csv.open()))
+    if not rows:
+        return None
+    fig = Figure(figsize=(9, 3.4), dpi=100)
+    FigureCanvasAgg(fig)
+    panels = [("loss", "BC / MSE loss", True), ("success_rate", "rollout SR (%)", False),
+              ("mean_return", "PPO mean return", False)]
+    for j, (key, title, logy) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, j + 1)
+        for phase in dict.fromkeys(r["phase"] for r in rows):
+            pts = [(float(r["env_steps"]), float(r[key])) for r in rows if r["phase"] == phase and r.get(key)]
+            if pts:
+                x, y = zip(*pts)
+                ax.plot(x, y, marker="o", ms=3, label=phase)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("env steps", fontsize=8)
+        if logy and any(float(r["loss"]) > 0 for r in rows if r.get("loss")):
+            ax.set_yscale("log")
+        ax.tick_params(labelsize=7)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_png)
+    return out_png
+
+
+# ------------------------------------------------------------------------------------ data
+
+def save_episodes(path: Path, episodes: list[dict]) -> None:
+    """Episodes as one compressed npz (fields concatenated, lengths kept)."""
+    if not episodes:
+        return
+    keys = list(episodes[0])
+    arrays = {k: np.concatenate([e[k] for e in episodes]) for k in keys}
+    arrays["_lengths"] = np.array([len(e["label"]) for e in episodes])
+    np.savez_compressed(path, **arrays)
+
+
+def load_episodes(path: Path) -> list[dict]:
+    with np.load(path) as z:
+        lengths = z["_lengths"]
+        cuts = np.cumsum(lengths)[:-1]
+        fields = {k: np.split(z[k], cuts) for k in z.files if k != "_lengths"}
+    return [{k: fields[k][i] for k in fields} for i in range(len(lengths))]
+
+
+# -------------------------------------------------------------------------------- training
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out: Path, workers: int = 1, device: str = "cpu",
+                 resume: bool = False, progress: bool = True, command: str | None = None):
+        import torch
+
+        from learning import checkpoint as ckpt
+        from learning.dagger import Aggregate
+
+        self.cfg, self.out, self.device, self.progress = cfg, Path(out), device, progress
+        self.command = command
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "data").mkdir(exist_ok=True)
+        state_json = self.out / "state.json"
+        if state_json.exists() and not resume:
+            raise ValueError(f"{self.out} holds a run already: pass --resume to continue it, or another --out")
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        model_cfg = dict(cfg.model)
+        if cfg.kind == "teacher" and cfg.ppo.iterations:
+            model_cfg.setdefault("init_log_std", cfg.ppo.init_log_std)
+        self.net = ckpt.build(cfg.kind, model_cfg).to(device)
+        self.model_cfg = self.net.config.to_dict()
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.dagger.learning_rate)
+        self.data = Aggregate(cfg.dagger.max_dataset_steps)
+        self.state = {"phase": "dagger", "iteration": 0, "env_steps": 0, "episodes": 0, "wall_s": 0.0,
+                      "ppo_updates": 0, "bc_coef": cfg.ppo.bc_coef}
+        if resume and state_json.exists():
+            self._load_state()
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        self.log = RunLog(self.out / "log.csv")
+        self.group = WorkerGroup(cfg, workers)
+        self.t0 = time.perf_counter() - self.state["wall_s"]
+
+    # -- state ------------------------------------------------------------------------------
+    def _save_state(self, extra: dict | None = None) -> None:
+        import torch
+
+        self.state["wall_s"] = time.perf_counter() - self.t0
+        st = {"model": self.net.state_dict(), "opt": self.opt.state_dict()}
+        if getattr(self, "ppo", None) is not None:
+            st["ppo_opt"] = self.ppo.opt.state_dict()
+            self.state["bc_coef"] = self.ppo.bc_coef
+            self.state["ppo_updates"] = self.ppo.updates
+        torch.save(st, self.out / "state.pt")
+        (self.out / "state.json").write_text(json.dumps({**self.state, **(extra or {})}, indent=2) + "\n")
+
+    def _load_state(self) -> None:
+        import torch
+
+        self.state.update(json.loads((self.out / "state.json").read_text()))
+        st = torch.load(self.out / "state.pt", map_location=self.device, weights_only=True)
+        self.net.load_state_dict(st["model"])
+        self.opt.load_state_dict(st["opt"])
+        self._ppo_opt_state = st.get("ppo_opt")
+        for p in sorted((self.out / "data").glob("iter_*.npz")):
+            self.data.extend(load_episodes(p))
+        self.rng = np.random.default_rng([self.cfg.seed, self.state["iteration"], self.state["ppo_updates"]])
+
+    def _checkpoint(self, figures: dict) -> Path:
+        from learning import checkpoint as ckpt
+
+        meta = {"command": self.command, "train_config": self.cfg.to_dict(), "phase": self.state["phase"],
+                "dagger_iterations": self.state["iteration"], "ppo_updates": self.state["ppo_updates"],
+                "env_steps": self.state["env_steps"], "episodes": self.state["episodes"],
+                "dataset_steps": self.data.n_steps, "wall_s": round(time.perf_counter() - self.t0, 1),
+                "figures": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                            for k, v in figures.items()},
+                "note": "rollout SR is measured during training (mixture rollouts while beta > 0); "
+                        "bench it with devigrasp bench for the real figure"}
+        return ckpt.save(self.out / f"{self.cfg.kind}.pt", self.cfg.kind, self.net, meta)
+
+    # -- loops ------------------------------------------------------------------------------
+    def _objects(self) -> list[str]:
+        from .world.objects import object_library, resolve_object
+
+        if self.cfg.objects in ("seen", "unseen"):
+            return [s.name for s in object_library(self.cfg.objects)]
+        return [resolve_object(self.cfg.objects).name]
+
+    def _bar(self, total, desc):
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
+
+    def run_dagger(self) -> dict:
+        import torch
+
+        from learning.dagger import beta_schedule, train_student, train_teacher_bc
+
+        cfg, d = self.cfg, self.cfg.dagger
+        objects = self._objects()
+        figures = {}
+        while self.state["phase"] == "dagger" and self.state["iteration"] < d.iterations:
+            it = self.state["iteration"]
+            beta = beta_schedule(it, d.beta0, d.decay)
+            learner = _state_bytes(self.net) if beta < 1.0 else None
+            calls = []
+            for k in range(d.episodes):
+                seed = cfg.seed_offset + cfg.seed * 1_000_000 + it * 10_000 + k
+                obj = objects[int(np.random.default_rng(seed).integers(len(objects)))]
+                calls.append(("episode", {"seed": seed, "obj": obj, "beta": beta, "learner": learner,
+                                          "model_cfg": self.model_cfg}))
+            t0 = time.perf_counter()
+            bar = self._bar(d.episodes, f"dagger {it} collect (β={beta:.2f})")
+            results = self.group.map(calls, on_result=lambda r: bar.update(1))
+            bar.close()
+            collect_s = time.perf_counter() - t0
+            episodes = [r["episode"] for r in results]
+            stats = [r["stats"] for r in results]
+            save_episodes(self.out / "data" / f"iter_{it:03d}.npz", episodes)
+            self.data.extend(episodes)
+            n_steps = sum(s["steps"] for s in stats)
+            self.state["env_steps"] += n_steps
+            self.state["episodes"] += len(stats)
+            t1 = time.perf_counter()
+            for g in self.opt.param_groups:
+                g["lr"] = d.learning_rate
+            self.net.train()
+            n_batches = (self.data.n_steps // d.batch + 1) if cfg.kind == "teacher" else math.ceil(len(self.data) / d.batch)
+            bar = self._bar(d.epochs * n_batches, f"dagger {it} train")
+            samples = [0]
+
+            def on_batch(loss, n):
+                samples[0] += n
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.4f}")
+
+            if cfg.kind == "teacher":
+                losses = train_teacher_bc(self.net, self.data, self.opt, epochs=d.epochs, batch_size=d.batch,
+                                          rng=self.rng, device=self.device, on_batch=on_batch)
+            else:
+                losses = train_student(self.net, self.data, self.opt, epochs=d.epochs, batch_episodes=d.batch,
+                                       rng=self.rng, device=self.device, on_batch=on_batch)
+            bar.close()
+            self.net.eval()
+            train_s = time.perf_counter() - t1
+            sr = 100.0 * float(np.mean([s["success"] for s in stats]))
+            last = float(np.mean(losses[-max(1, n_batches):])) if losses else float("nan")
+            figures = {"dagger_rollout_SR": sr, "dagger_beta": beta, "dagger_loss": last}
+            self.log.row(time_s=time.perf_counter() - self.t0, phase="dagger", iteration=it,
+                         episodes=self.state["episodes"], env_steps=self.state["env_steps"],
+                         dataset_steps=self.data.n_steps, beta=beta, success_rate=sr,
+                         mean_length=float(np.mean([s["steps"] for s in stats])), loss=last,
+                         collect_s=collect_s, train_s=train_s, env_steps_per_s=n_steps / collect_s,
+                         samples_per_s=samples[0] / max(train_s, 1e-9))
+            self.state["iteration"] = it + 1
+            self._save_state()
+            self._checkpoint(figures)
+            plot_curves(self.out / "log.csv", self.out / "curves.png")
+            print(f"dagger {it}: β={beta:.2f} rollout SR {sr:.0f}% over {len(stats)} episodes, "
+                  f"loss {last:.4f}, dataset {self.data.n_steps} steps, collect {collect_s:.0f} s "
+                  f"({n_steps / collect_s:.1f} env steps/s), train {train_s:.0f} s", flush=True)
+        if self.state["phase"] == "dagger":
+            self.state["phase"] = "ppo" if (cfg.kind == "teacher" and cfg.ppo.iterations) else "done"
+            self._save_state()
+        return figures
+
+    def run_ppo(self) -> dict:
+        import torch
+
+        from learning.ppo import PPO, PPOConfig, gae
+
+        cfg, p = self.cfg, self.cfg.ppo
+        pc = PPOConfig(**{k: getattr(p, k) for k in PPOConfig.__dataclass_fields__})
+        self.ppo = PPO(self.net, pc, torch.Generator().manual_seed(cfg.seed))
+        self.ppo.updates = self.state["ppo_updates"]
+        self.ppo.bc_coef = self.state["bc_coef"]
+        if getattr(self, "_ppo_opt_state", None):
+            self.ppo.opt.load_state_dict(self._ppo_opt_state)
+        if self.state["ppo_updates"] == 0:
+            with torch.no_grad():
+                self.net.log_std.fill_(p.init_log_std)
+        figures, recent = {}, []
+        bar = self._bar(p.iterations, "ppo")
+        bar.update(self.state["ppo_updates"])
+        while self.state["ppo_updates"] < p.iterations:
+            t0 = time.perf_counter()
+            state = _state_bytes(self.net)
+            chunks = self.group.each("ppo_chunk", [{"state": state, "model_cfg": self.model_cfg,
+                                                    "T": p.steps_per_worker}] * self.group.n)
+            collect_s = time.perf_counter() - t0
+            t1 = time.perf_counter()
+
+            def cat(key):
+                return np.stack([c[key] for c in chunks], axis=1)  # (T, E)
+
+            adv, ret = gae(cat("rewards"), cat("values"), cat("dones"), np.array([c["last_value"] for c in chunks]),
+                           p.gamma, p.lam, cat("timeouts"), cat("timeout_values"))
+            T, E = adv.shape
+
+            def flat(a):
+                return torch.from_numpy(np.ascontiguousarray(a.reshape(T * E, *a.shape[2:]))).to(self.device)
+
+            obs = {k: flat(np.stack([c["obs"][k] for c in chunks], axis=1)) for k in chunks[0]["obs"]}
+            batch = {"obs": obs, "actions": flat(cat("actions")), "logp": flat(cat("logp")),
+                     "values": flat(cat("values")), "advantages": flat(adv), "returns": flat(ret),
+                     "labels": flat(cat("labels"))}
+            self.net.train()
+            stats = self.ppo.update(batch)
+            self.net.eval()
+            train_s = time.perf_counter() - t1
+            finished = [f for c in chunks for f in c["finished"]]
+            recent = (recent + finished)[-50:]
+            self.state["ppo_updates"] = self.ppo.updates
+            self.state["env_steps"] += T * E
+            self.state["episodes"] += len(finished)
+            sr = 100.0 * float(np.mean([f["success"] for f in recent])) if recent else float("nan")
+            mret = float(np.mean([f["return"] for f in recent])) if recent else float("nan")
+            figures = {"ppo_recent_SR": sr, "ppo_recent_return": mret, "ppo_recent_episodes": len(recent)}
+            self.log.row(time_s=time.perf_counter() - self.t0, phase="ppo", iteration=self.ppo.updates,
+                         episodes=self.state["episodes"], env_steps=self.state["env_steps"], success_rate=sr,
+                         mean_return=mret, mean_length=float(np.mean([f["steps"] for f in recent])) if recent else "",
+                         loss=stats.get("bc", float("nan")), value=stats["value"], surrogate=stats["surrogate"],
+                         bc=stats.get("bc", ""), approx_kl=stats["approx_kl"], std=stats["std"],
+                         collect_s=collect_s, train_s=train_s, env_steps_per_s=T * E / collect_s,
+                         samples_per_s=T * E * p.epochs / max(train_s, 1e-9))
+            bar.update(1)
+            bar.set_postfix(SR=f"{sr:.0f}", ret=f"{mret:.1f}")
+            if self.ppo.updates % 5 == 0 or self.ppo.updates == p.iterations:
+                self._save_state()
+                self._checkpoint(figures)
+                plot_curves(self.out / "log.csv", self.out / "curves.png")
+        bar.close()
+        self.state["phase"] = "done"
+        self._save_state()
+        return figures
+
+    def run(self) -> Path:
+        try:
+            figures = self.run_dagger()
+            if self.state["phase"] == "ppo":
+                figures.update(self.run_ppo())
+            path = self._checkpoint(figures)
+            plot_curves(self.out / "log.csv", self.out / "curves.png")
+            return path
+        finally:
+            self.group.close()
+            self.log.close()
+
+
+# --------------------------------------------------------------------------------------- CLI
+
+def add_arguments(p) -> None:
+    p.add_argument("kind", choices=KINDS, help="which model to train")
+    p.add_argument("--config", required=True, help="JSON training config (see configs/)")
+    p.add_argument("--out", required=True, help="output folder (checkpoint, log.csv, curves.png)")
+    p.add_argument("--workers", type=int, default=1, help="rollout processes (1: in this process)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="device of the gradient steps")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def main(args) -> int:
+    try:
+        import torch
+    except ImportError:
+        print("devigrasp train needs torch: pip install -e '.[learn]'", file=sys.stderr)
+        return 2
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda but torch sees no CUDA device")
+    cfg = load_config(args.config, args.kind)
+    if args.workers < 1:
+        raise ValueError("--workers must be >= 1")
+    command = (f"devigrasp train {args.kind} --config {args.config} --out {args.out} "
+               f"--workers {args.workers} --device {args.device}" + (" --resume" if args.resume else ""))
+    trainer = Trainer(cfg, Path(args.out), workers=args.workers, device=args.device, resume=args.resume,
+                      progress=not args.no_progress, command=command)
+    path = trainer.run()
+    print(f"wrote {path} (+ {Path(path).with_suffix('.json').name}), {Path(args.out) / 'log.csv'}, "
+          f"{Path(args.out) / 'curves.png'}")
+    return 0

@@ -1,0 +1,245 @@
+"""Observation → feature vectors for the teacher and the student (numpy only, no torch).
+
+Everything here reads a task observation *by attribute* (duck typing: the fields of
+``devigrasp.task.StepObservation``), a grasp set by attribute (``poses`` (M, 4, 4) pinch frames
+in the object frame, ``widths`` (M,) [m], ``scores`` (M,)), and the object's size (3,) [m] and
+category name, so the same code serves data collection, training and ``devigrasp bench``
+without importing the simulator (DESIGN §1: ``learning`` ← ``perception`` only).
+
+Only what ``StepObservation`` carries is used: the joint positions and velocities of the
+env's ``robot_state`` are not in it (a policy driven by ``devigrasp.episode.run_task_episode``
+never sees them), so ``s`` is a 7-number summary of the robot.
+
+Vectors (all float32):
+
+``s`` (7)         robot state: trunk roll, pitch [rad], forward speed [m/s], yaw rate [rad/s],
+                  trunk height [m], gripper angle [rad], gripper-holding flag.
+``e`` (9)         end-effector in the arm-base frame: position [m], rotation as its first two
+                  matrix columns (the continuous 6-D form; RPY wraps).
+``xi`` (10 + 1)   task context: accumulated EE goal position [m], sin and cos of its RPY,
+                  step / ``max_steps``; the teacher's also the table top height over the arm
+                  base [m] (privileged).
+``f_o`` (16)      object feature, a deterministic geometric descriptor of the object: size (3)
+                  [m], category one-hot (6, ``CATEGORIES``), footprint aspect (short/long
+                  side), height / footprint, and five numbers of its offline antipodal grasp
+                  set (sampled from the mesh): mean and std width [m], fraction of
+                  top-down candidates (approach·ẑ < −0.7), mean quality, count / 64. The mass is
+                  left out: every library object weighs 0.1 kg and the policy interface does
+                  not pass it.
+``G`` (N, 14)     per grasp candidate in the arm-base frame (transformed online each step with
+                  the privileged object pose): pinch position (3) [m], approach axis (3),
+                  closing axis (3), width [m], quality, pinch position − EE position (3) [m];
+                  ``G_mask`` (N,) 1 for a real candidate, 0 for padding.
+
+Student (``StudentFeaturizer``, per step): the two views' mask·depth images quantized to
+uint8 (0 = not target, 1 = target without valid depth, 2..255 = depth 0..``DEPTH_RANGE`` m), the
+THM hold of each view (``perception.TargetRecovery``: which past image stands in for a missing
+one, K = 3), and the TMA tokens: the last L = 4 steps of each camera (descriptor, reliability,
+validity, pixel statistics from ``perception.describe_view``) plus the memory and recovery
+hypotheses of ``perception.TargetRecovery``, with a validity mask and each token's τ.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+CATEGORIES = ("bowl", "ball", "box", "bottle", "mug", "tool")
+VIEWS = ("forward", "wrist")
+DEPTH_RANGE = 3.0
+"""[m] depth quantization range of the student images."""
+N_S, N_E, N_XI_STUDENT, N_XI_TEACHER, N_FO, N_G = 7, 9, 10, 11, 16, 14
+TOKEN_DIM = 13
+"""Features per TMA token (camera: τ(3), ρ, valid, area, depth mean, depth std, displacement,
+four reliability terms; memory/recovery: τ(3), confidence, valid, age/K, freshness, zeros)."""
+
+
+def _rpy(R: np.ndarray) -> np.ndarray:
+    """ZYX roll, pitch, yaw of a rotation matrix (as ``controllers.model.matrix_to_rpy``)."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
+
+
+def robot_state(obs) -> np.ndarray:
+    roll, pitch, _ = _rpy(np.asarray(obs.base_pose_world)[:3, :3])
+    v = np.asarray(obs.base_velocity, float)
+    return np.array([roll, pitch, v[0], v[1], obs.base_pose_world[2, 3], obs.gripper_q,
+                     float(obs.gripper_holding)], np.float32)
+
+
+def ee_state(obs) -> np.ndarray:
+    T = np.asarray(obs.ee_pose_arm_base)
+    return np.concatenate([T[:3, 3], T[:3, 0], T[:3, 1]]).astype(np.float32)
+
+
+def task_context(obs, max_steps: int = 150, privileged: bool = False) -> np.ndarray:
+    g = np.asarray(obs.ee_goal, float)
+    xi = [g[:3], np.sin(g[3:]), np.cos(g[3:]), [obs.step / max_steps]]
+    if privileged:
+        xi.append([obs.table_height - obs.arm_base_world[2, 3]])
+    return np.concatenate(xi).astype(np.float32)
+
+
+def object_feature(size, category: str, grasps) -> np.ndarray:
+    size = np.asarray(size, float)
+    onehot = np.zeros(len(CATEGORIES))
+    if category in CATEGORIES:
+        onehot[CATEGORIES.index(category)] = 1.0
+    foot = max(size[0], size[1], 1e-6)
+    w = np.asarray(grasps.widths, float)
+    appr_z = np.asarray(grasps.poses, float)[:, 2, 0] if len(w) else np.zeros(0)
+    gstats = [w.mean(), w.std(), float(np.mean(appr_z < -0.7)), float(np.mean(grasps.scores)),
+              len(w) / 64.0] if len(w) else [0.0] * 5
+    return np.concatenate([size, onehot, [min(size[0], size[1]) / foot, size[2] / foot], gstats]).astype(np.float32)
+
+
+def grasp_candidates(obs, grasps, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """``(G (n, 14), mask (n,))`` in the arm-base frame (module docstring)."""
+    G = np.zeros((n, N_G), np.float32)
+    mask = np.zeros(n, np.float32)
+    m = min(n, len(grasps.widths))
+    if m:
+        T_ab_obj = np.linalg.inv(np.asarray(obs.arm_base_world)) @ np.asarray(obs.object_pose_world)
+        P = T_ab_obj[None] @ np.asarray(grasps.poses[:m], float)
+        ee = np.asarray(obs.ee_pose_arm_base)[:3, 3]
+        G[:m, 0:3] = P[:, :3, 3]
+        G[:m, 3:6] = P[:, :3, 0]
+        G[:m, 6:9] = P[:, :3, 2]
+        G[:m, 9] = grasps.widths[:m]
+        G[:m, 10] = grasps.scores[:m]
+        G[:m, 11:14] = P[:, :3, 3] - ee
+        mask[:m] = 1.0
+    return G, mask
+
+
+class TeacherFeaturizer:
+    """Privileged features per step: ``{"f_o", "s", "e", "xi", "G", "G_mask"}``."""
+
+    def __init__(self, n_grasps: int = 64, max_steps: int = 150):
+        self.n_grasps, self.max_steps = int(n_grasps), int(max_steps)
+        self.grasps = None
+        self.f_o = None
+
+    def reset(self, obs, grasps, object_size, category: str | None = None) -> None:
+        self.grasps = grasps
+        self.f_o = object_feature(object_size, category or getattr(obs, "object_category", ""), grasps)
+
+    def __call__(self, obs) -> dict:
+        G, mask = grasp_candidates(obs, self.grasps, self.n_grasps)
+        return {"f_o": self.f_o, "s": robot_state(obs), "e": ee_state(obs),
+                "xi": task_context(obs, self.max_steps, privileged=True), "G": G, "G_mask": mask}
+
+
+def quantize_view(mask: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """mask·depth as uint8 (module docstring)."""
+    m = np.asarray(mask).astype(bool)
+    d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    q = np.zeros(m.shape, np.uint8)
+    ok = m & (d > 0)
+    q[m] = 1
+    q[ok] = (2 + np.clip(d[ok] / DEPTH_RANGE, 0.0, 1.0) * 253).astype(np.uint8)
+    return q
+
+
+def camera_token(o) -> np.ndarray:
+    """A camera token from a ``perception.ViewObservation``."""
+    t = np.zeros(TOKEN_DIM, np.float32)
+    if o is None or not o.valid:
+        return t
+    t[0:3] = o.tau
+    t[3] = o.reliability
+    t[4] = 1.0
+    t[5] = min(1.0, o.n_valid / 200.0)
+    t[6] = o.depth_mean / DEPTH_RANGE
+    t[7] = min(1.0, o.depth_std / 0.5)
+    t[8] = min(1.0, o.displacement)
+    t[9:13] = o.terms
+    return t
+
+
+def hypothesis_token(h, hold: int) -> np.ndarray:
+    """A memory/recovery token from a ``perception.Hypothesis``."""
+    t = np.zeros(TOKEN_DIM, np.float32)
+    t[0:3] = h.tau
+    t[3] = h.confidence
+    t[4] = float(h.valid)
+    t[5] = min(3.0, h.age / max(hold, 1))
+    t[6] = h.freshness
+    return t
+
+
+class StudentFeaturizer:
+    """Per-step student inputs from the degraded views (THM, recovery and descriptors from
+    ``perception``; only the bookkeeping of the token window and the held images is here).
+
+    ``__call__(obs)`` returns ``{"img" (2, H, W) uint8 current views, "held" (2, H, W) uint8
+    THM images (the current one when valid, else the most recent valid one no older than K,
+    else zeros), "held_age" (2,) int (−1: none), "tokens" (2L + 2, TOKEN_DIM), "token_valid"
+    (2L + 2,), "token_tau" (2L + 2, 3), "s", "xi"}``. Token order: forward t−L+1..t, wrist
+    t−L+1..t, memory, recovery.
+    """
+
+    def __init__(self, window: int = 4, capacity: int = 8, hold: int = 3, inertia: float = 3.0,
+                 max_steps: int = 150):
+        from perception import TargetRecovery
+
+        self.L, self.hold, self.max_steps = int(window), int(hold), int(max_steps)
+        self.recovery = TargetRecovery(VIEWS, capacity=capacity, hold=hold, inertia=inertia)
+        self.reset()
+
+    @property
+    def n_tokens(self) -> int:
+        return 2 * self.L + 2
+
+    def reset(self) -> None:
+        self.recovery.reset()
+        self._prev = {v: None for v in VIEWS}
+        self._tokens = {v: deque([np.zeros(TOKEN_DIM, np.float32)] * self.L, maxlen=self.L) for v in VIEWS}
+        self._images = {v: {} for v in VIEWS}  # step -> image, for the THM hold
+
+    def __call__(self, obs) -> dict:
+        from perception import describe_view
+
+        step = int(obs.step)
+        obs_by_view, imgs = {}, []
+        for v in VIEWS:
+            fr = obs.views.get(v) if obs.views else None
+            if fr is None:
+                o = None
+                img = None
+            else:
+                o = describe_view(fr, self._prev[v])
+                img = quantize_view(fr.mask, fr.depth)
+            if o is not None and o.valid:
+                self._prev[v] = o
+            obs_by_view[v] = o
+            imgs.append(img)
+        rec = self.recovery.update(obs_by_view, step)
+        H = W = None
+        for img in imgs:
+            if img is not None:
+                H, W = img.shape
+        if H is None:
+            H, W = 54, 96
+        cur = np.stack([img if img is not None else np.zeros((H, W), np.uint8) for img in imgs])
+        held = np.zeros_like(cur)
+        held_age = np.full(2, -1, np.int64)
+        for i, v in enumerate(VIEWS):
+            o = obs_by_view[v]
+            if o is not None and o.valid:
+                self._images[v][step] = cur[i]
+            _, age = self.recovery.memories[v].held(step)
+            if age >= 0 and (step - age) in self._images[v]:
+                held[i] = self._images[v][step - age]
+                held_age[i] = age
+            for s in [s for s in self._images[v] if s < step - self.hold]:
+                del self._images[v][s]
+            self._tokens[v].append(camera_token(o))
+        cams = [t for v in VIEWS for t in self._tokens[v]]
+        tokens = np.stack(cams + [hypothesis_token(rec.memory, self.hold), hypothesis_token(rec.recovery, self.hold)])
+        valid = tokens[:, 4] > 0.5
+        return {"img": cur, "held": held, "held_age": held_age, "tokens": tokens, "token_valid": valid,
+                "token_tau": tokens[:, 0:3].copy(), "s": robot_state(obs),
+                "xi": task_context(obs, self.max_steps, privileged=False)}

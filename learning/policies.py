@@ -1,0 +1,112 @@
+"""Learned policies behind the classical policy's interface, for ``devigrasp bench``.
+
+``load_policy(name, checkpoint)`` returns an object with ``reset(obs, grasps, object_size)``
+and ``act(obs) -> np.ndarray (9,)`` (normalized command), exactly what
+``devigrasp.episode.run_task_episode`` drives. ``obs`` is read by attribute (the fields of
+``devigrasp.task.StepObservation``; see ``learning.features``), so nothing here imports the
+simulator. Names: ``teacher``; ``student`` (any variant); ``student-<variant>`` (``cnn``,
+``thm``, ``tma``: the checkpoint must hold that variant).
+
+Inference runs with one torch thread (the bench runs one process per core) and no gradient;
+loaded networks are cached per checkpoint file and modification time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import checkpoint as ckpt
+from .features import StudentFeaturizer, TeacherFeaturizer
+
+_CACHE: dict = {}
+
+
+def as_batch(features: dict, keys=None, device="cpu") -> dict:
+    """One step's feature dict → tensors with a leading batch axis of 1."""
+    out = {}
+    for k, v in features.items():
+        if keys is not None and k not in keys:
+            continue
+        a = np.asarray(v)
+        t = torch.from_numpy(a if a.dtype in (np.uint8, np.bool_) else a.astype(np.float32))
+        out[k] = t.unsqueeze(0).to(device)
+    return out
+
+
+class TeacherPolicy:
+    """The privileged teacher: deterministic mean action of the PPO/BC network."""
+
+    name = "teacher"
+
+    def __init__(self, net, doc: dict | None = None):
+        self.net = net.eval()
+        self.doc = doc or {}
+        self.featurizer = TeacherFeaturizer(n_grasps=net.config.n_grasps)
+        self.log: list[str] = []
+        self.last_alpha = None
+
+    def reset(self, obs, grasps, object_size) -> None:
+        self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
+        self.log = []
+
+    @torch.no_grad()
+    def act(self, obs) -> np.ndarray:
+        u, alpha = self.net(as_batch(self.featurizer(obs)))
+        self.last_alpha = alpha[0].numpy()
+        return u[0].numpy().astype(np.float64)
+
+
+class StudentPolicy:
+    """The visual student: ``perception`` THM/recovery features, GRU state across steps
+    (zeroed by ``reset``, i.e. at every episode boundary)."""
+
+    def __init__(self, net, doc: dict | None = None, max_steps: int = 150):
+        self.net = net.eval()
+        self.doc = doc or {}
+        self.name = f"student-{net.config.variant}"
+        self.featurizer = StudentFeaturizer(window=net.config.window, max_steps=max_steps)
+        self.h = None
+        self.log: list[str] = []
+
+    def reset(self, obs=None, grasps=None, object_size=None) -> None:
+        self.featurizer.reset()
+        self.h = None
+        self.log = []
+
+    @torch.no_grad()
+    def act(self, obs) -> np.ndarray:
+        feats = self.featurizer(obs)
+        u, self.h = self.net.step(as_batch(feats), self.h)
+        return u[0].numpy().astype(np.float64)
+
+
+def load_network(checkpoint, kind: str | None = None):
+    """``(network, json doc)`` of a checkpoint, cached per file and mtime."""
+    pt, _ = ckpt.paths(checkpoint)
+    key = (str(pt.resolve()), pt.stat().st_mtime_ns if pt.exists() else 0, kind)
+    if key not in _CACHE:
+        _CACHE[key] = ckpt.load(pt, kind)
+    return _CACHE[key]
+
+
+def load_policy(name: str, checkpoint):
+    """A policy for ``devigrasp bench`` from its name and checkpoint (module docstring)."""
+    if checkpoint is None:
+        raise ValueError(f"policy {name!r} needs a checkpoint (--checkpoint PATH)")
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+    if name == "teacher":
+        net, doc = load_network(checkpoint, "teacher")
+        return TeacherPolicy(net, doc)
+    if name == "student" or name.startswith("student-"):
+        net, doc = load_network(checkpoint, "student")
+        variant = name.partition("-")[2]
+        if variant and variant != net.config.variant:
+            raise ValueError(f"policy {name!r} but {Path(checkpoint).name} holds a "
+                             f"student-{net.config.variant}")
+        return StudentPolicy(net, doc)
+    raise ValueError(f"unknown learned policy {name!r}; valid: teacher, student, student-<variant> "
+                     f"with variant in cnn, thm, tma")
