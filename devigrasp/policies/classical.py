@@ -118,7 +118,7 @@ class ClassicalConfig:
     ready_rpy: tuple = (0.0, 1.2, 0.0)
     """[rad] pointing down and ahead: close to most top-down and tilted candidates."""
     lift_height: float = 0.42
-    initial_lift: float = 0.06
+    initial_lift: float = 0.03
     """[m] straight up (no rotation) before the lift swings to its final pose."""
     replan_distance: float = 0.03
     """[m] re-plan when the estimated object moves this much."""
@@ -314,22 +314,35 @@ class ClassicalGraspPolicy:
         T[2, 3] = z
         return obs.arm_base_world @ T
 
-    def _joint_space_path(self, obs: StepObservation, T_from: np.ndarray, T_to: np.ndarray) -> list:
-        """World poses along the joint-space line between the IK solutions of two poses.
+    def _lift_waypoints(self, obs: StepObservation) -> list:
+        """World poses from the grasp to the lift pose.
 
-        A straight Cartesian line between a top-down grasp and a tilted lift pose crosses
-        configurations beyond joint 4's limit; the FK of the joint-space line stays inside
-        the joint box. Waypoints are spaced within the command's per-step limits.
+        ``initial_lift`` straight up (when the IK reaches it), then along the joint-space line
+        to the lift pose's IK solution: a Cartesian line between a top-down grasp and a tilted
+        lift pose crosses configurations beyond joint 4's limit, while the FK of a joint-space
+        line stays inside the (convex) joint box. Waypoints are spaced within the command's
+        per-step limits.
         """
         T_ab = obs.arm_base_world
         T_ab_inv = np.linalg.inv(T_ab)
-        q0 = self._reach(T_ab_inv @ T_from, self._plan[6])  # seeded by the grasp's own IK
-        q1 = self._reach(T_ab_inv @ T_to, q0 if q0 is not None else self._plan[6])
-        if q0 is None or q1 is None:
-            return [T_to]
-        dist = np.linalg.norm(T_to[:3, 3] - T_from[:3, 3])
-        n = int(max(5, math.ceil(dist / 0.015), math.ceil(np.abs(q1 - q0).max() / 0.05)))
-        return [T_ab @ self.ik.arm.fk(q0 + (q1 - q0) * k / n) for k in range(1, n + 1)]
+        grasp = self._plan[1]
+        q_g = self._plan[6]
+        path, q_start = [], q_g
+        up = grasp.copy()
+        up[2, 3] += self.cfg.initial_lift
+        q_up = self._reach(T_ab_inv @ up, q_g)
+        if q_up is not None:
+            n = int(math.ceil(self.cfg.initial_lift / 0.015))
+            for k in range(1, n + 1):
+                w = grasp.copy()
+                w[2, 3] += self.cfg.initial_lift * k / n
+                path.append(w)
+            q_start = q_up
+        q_l = self._reach(T_ab_inv @ self._lift, q_start)
+        if q_l is None:
+            return path + [self._lift]
+        n = int(max(5, math.ceil(np.abs(q_l - q_start).max() / 0.05)))
+        return path + [T_ab @ self.ik.arm.fk(q_start + (q_l - q_start) * k / n) for k in range(1, n + 1)]
 
     # -- acting ----------------------------------------------------------------------------
     def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0):
@@ -481,14 +494,7 @@ class ClassicalGraspPolicy:
                 self._lift = self._lift_pose(obs)
                 # clear the table straight up first (no twist while the object still rests
                 # on the table), then swing along the joint-space path to the lift pose
-                up = self._plan[1].copy()
-                up[2, 3] += cfg.initial_lift
-                straight = []
-                for k in range(1, int(math.ceil(cfg.initial_lift / 0.015)) + 1):
-                    w = self._plan[1].copy()
-                    w[2, 3] += min(cfg.initial_lift, 0.015 * k)
-                    straight.append(w)
-                self._lift_path = straight + self._joint_space_path(obs, up, self._lift)
+                self._lift_path = self._lift_waypoints(obs)
                 self._lift_index = 0
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
