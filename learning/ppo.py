@@ -136,12 +136,12 @@ class PPO:
                 self.opt.step()
                 for k, v in terms.items():
                     if k != "loss":
-                        stats[k] = stats.get(k, 0.0) + float(v)
+                        stats[k] = stats.get(k, 0.0) + float(v.detach())
                 count += 1
         self.updates += 1
         if not critic_only:
             self.bc_coef *= cfg.bc_decay
         out = {k: v / max(count, 1) for k, v in stats.items()}
         out["bc_coef"] = self.bc_coef
-        out["std"] = float(self.net.log_std.exp().mean())
+        out["std"] = float(self.net.log_std.detach().exp().mean())
         return out

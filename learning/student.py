@@ -73,14 +73,14 @@ class StudentConfig:
 
 
 class ViewCNN(nn.Module):
-    """φ_v: (B, H, W) uint8 mask·depth → (B, d)."""
+    """φ_v: (B, H, W) uint8 mask·depth → (B, d); ~1.3 M multiply-adds per 96×54 image."""
 
     def __init__(self, d: int = 64):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(2, 16, 5, stride=2, padding=2), nn.ELU(),
-            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ELU(),
-            nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ELU(),
+            nn.Conv2d(2, 8, 5, stride=2, padding=2), nn.ELU(),      # 27 x 48
+            nn.Conv2d(8, 16, 3, stride=2, padding=1), nn.ELU(),     # 14 x 24
+            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ELU(),    # 7 x 12
             nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten(), nn.Linear(32 * 12, d), nn.ELU(),
         )
 

@@ -1,0 +1,55 @@
+"""Smoke: ``devigrasp train teacher|student`` for a few steps on the real env, then the
+checkpoints drive ``devigrasp.episode.run_task_episode`` through ``make_policy`` (the bench's
+path), and ``--resume`` continues a finished run without redoing it."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+pytest.importorskip("torch")
+
+
+def _train(tmp_path, kind, cfg, name):
+    from devigrasp.cli import main
+
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(cfg))
+    out = tmp_path / name
+    assert main(["train", kind, "--config", str(path), "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
+    from devigrasp.episode import get_task, make_policy, run_task_episode
+
+    teacher = {"kind": "teacher", "max_steps": 6, "model": {"hidden": [32], "d": 16, "d_g": 16, "d_o": 8},
+               "dagger": {"iterations": 2, "episodes": 1, "epochs": 1, "batch": 4},
+               "ppo": {"iterations": 1, "steps_per_worker": 8, "critic_warmup": 0, "minibatches": 2}}
+    out_t = _train(tmp_path, "teacher", teacher, "teacher")
+    rows = list(csv.DictReader((out_t / "log.csv").open()))
+    assert [r["phase"] for r in rows] == ["dagger", "dagger", "ppo"]
+    assert (out_t / "curves.png").stat().st_size > 0
+    meta = json.loads((out_t / "teacher.json").read_text())["meta"]
+    assert meta["ppo_updates"] == 1 and meta["env_steps"] == 6 + 6 + 8 and "devigrasp train" in meta["command"]
+
+    student = {"kind": "student", "level": "difficult", "max_steps": 5, "labeler": "teacher",
+               "teacher_checkpoint": str(out_t / "teacher.pt"), "model": {"variant": "tma", "hidden": 16},
+               "dagger": {"iterations": 2, "episodes": 1, "epochs": 1, "batch": 1}}
+    out_s = _train(tmp_path, "student", student, "student")
+    assert len(list(csv.DictReader((out_s / "log.csv").open()))) == 2
+
+    task = get_task("flat", "difficult", "mug_classic_090", max_steps=3)
+    for name, path in (("teacher", out_t / "teacher.pt"), ("student-tma", out_s / "student.pt")):
+        outcome = run_task_episode(task, make_policy(name, str(path)), seed=1, max_steps=3)
+        assert outcome.actions.shape == (3, 9) and abs(outcome.actions).max() <= 1
+
+    # a finished run resumes to nothing new; a second run in the same folder needs --resume
+    from devigrasp.cli import main
+
+    cfg_path = tmp_path / "student.json"
+    assert main(["train", "student", "--config", str(cfg_path), "--out", str(out_s), "--resume", "--no-progress"]) == 0
+    assert len(list(csv.DictReader((out_s / "log.csv").open()))) == 2
+    assert main(["train", "student", "--config", str(cfg_path), "--out", str(out_s), "--no-progress"]) == 2

@@ -1,0 +1,413 @@
+"""learning/: hand-computed checks on tiny dummy inputs (no simulator), as rsl_rl tests GAE
+and its runner: attention masking, TMA masking, GRU reset, GAE, the PPO loss, DAgger
+aggregation, checkpoints, seeded determinism, and the duck-typed features."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from learning import checkpoint as ckpt  # noqa: E402
+from learning.dagger import Aggregate, beta_schedule, held_images, masked_mse, mix, pad_episodes  # noqa: E402
+from learning.features import (  # noqa: E402
+    TOKEN_DIM,
+    StudentFeaturizer,
+    TeacherFeaturizer,
+    grasp_candidates,
+    quantize_view,
+)
+from learning.ppo import PPO, PPOConfig, gae, ppo_loss  # noqa: E402
+from learning.student import StudentConfig, StudentNet, TemporalMemoryAttention  # noqa: E402
+from learning.teacher import GraspAttention, TeacherConfig, TeacherNet  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------- grasp attention
+
+def _attention(pooling="attention"):
+    att = GraspAttention(d_query_in=2, d_grasp=2, d=2, d_g=2, pooling=pooling)
+    with torch.no_grad():
+        for W in (att.W_q, att.W_k, att.W_v, att.W_o):
+            W.weight.copy_(torch.eye(2))
+    return att
+
+
+def test_grasp_attention_matches_hand_computed_softmax_and_masks_padding():
+    att = _attention()
+    x = torch.tensor([[1.0, 0.0]])                                  # q = [1, 0]
+    G = torch.tensor([[[2.0, 0.0], [0.0, 1.0], [5.0, 5.0]]])        # k = v = g
+    mask = torch.tensor([[1.0, 1.0, 0.0]])                          # the third is padding
+    z, alpha = att(x, G, mask)
+    # logits q·k/√2: 2/√2 = √2 and 0; the masked one is left out
+    e = math.exp(math.sqrt(2))
+    expected = torch.tensor([[e / (e + 1), 1 / (e + 1), 0.0]])
+    assert torch.allclose(alpha, expected, atol=1e-6)
+    assert alpha[0, 2].item() == 0.0
+    assert torch.allclose(z, expected[:, 0:1] * torch.tensor([[2.0, 0.0]]) + expected[:, 1:2] * torch.tensor([[0.0, 1.0]]))
+
+
+def test_mean_pooling_is_uniform_over_valid_and_empty_rows_are_zero():
+    att = _attention("mean")
+    G = torch.randn(2, 4, 2)
+    mask = torch.tensor([[1.0, 1.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    z, alpha = att(torch.zeros(2, 2), G, mask)
+    assert torch.allclose(alpha[0], torch.tensor([1 / 3, 1 / 3, 0.0, 1 / 3]))
+    assert torch.equal(alpha[1], torch.zeros(4)) and torch.isfinite(z).all()
+    assert torch.equal(z[1], torch.zeros(2))
+
+
+def _teacher_batch(B=3, N=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.ones(B, N)
+    mask[:, N // 2:] = 0
+    return {"f_o": torch.randn(B, 16, generator=g), "s": torch.randn(B, 7, generator=g),
+            "e": torch.randn(B, 9, generator=g), "xi": torch.randn(B, 11, generator=g),
+            "G": torch.randn(B, N, 14, generator=g), "G_mask": mask}
+
+
+def test_teacher_shapes_bounds_and_padding_invariance():
+    torch.manual_seed(0)
+    net = TeacherNet()
+    b = _teacher_batch()
+    u, alpha = net(b)
+    assert u.shape == (3, 9) and alpha.shape == (3, 64)
+    assert (u.abs() <= 1).all() and torch.allclose(alpha.sum(-1), torch.ones(3))
+    assert (alpha[:, 32:] == 0).all()
+    b2 = dict(b, G=b["G"].clone())
+    b2["G"][:, 32:] = 1e3  # whatever sits in the padding changes nothing
+    assert torch.allclose(net(b2)[0], u) and torch.allclose(net.value(b2), net.value(b))
+
+
+# ------------------------------------------------------------------------------------ TMA
+
+def test_tma_masked_tokens_get_zero_weight_and_do_not_matter():
+    torch.manual_seed(0)
+    tma = TemporalMemoryAttention(window=4, d_model=16, n_heads=2).eval()
+    tokens = torch.randn(2, 10, TOKEN_DIM)
+    tau = torch.rand(2, 10, 3)
+    valid = torch.ones(2, 10, dtype=torch.bool)
+    valid[0, [0, 1, 5]] = False
+    valid[1] = False  # nothing valid: only the null token is left
+    tau_hat, m, gamma, beta = tma(tokens, valid, tau)
+    assert beta.shape == (2, 11)
+    assert (beta[0, [0, 1, 5]] == 0).all() and torch.allclose(beta.sum(-1), torch.ones(2))
+    assert torch.allclose(beta[1, -1], torch.tensor(1.0)) and torch.allclose(tau_hat[1], torch.zeros(3))
+    assert torch.allclose(gamma[0].sum() + beta[0, -1], torch.tensor(1.0), atol=1e-6)
+    t2, tau2 = tokens.clone(), tau.clone()
+    t2[0, [0, 1, 5]] = 99.0
+    tau2[0, [0, 1, 5]] = 99.0
+    out2 = tma(t2, valid, tau2)
+    assert torch.allclose(out2[0][0], tau_hat[0], atol=1e-5) and torch.allclose(out2[1][0], m[0], atol=1e-5)
+
+
+def _student_batch(B=2, T=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    img = torch.randint(0, 256, (B, T, 2, 54, 96), generator=g, dtype=torch.uint8)
+    return {"img": img, "held": img.clone(), "tokens": torch.randn(B, T, 10, TOKEN_DIM, generator=g),
+            "token_valid": torch.rand(B, T, 10, generator=g) > 0.3, "token_tau": torch.rand(B, T, 10, 3, generator=g),
+            "s": torch.randn(B, T, 7, generator=g), "xi": torch.randn(B, T, 10, generator=g)}
+
+
+@pytest.mark.parametrize("variant", ["cnn", "thm", "tma"])
+def test_student_variants_shapes_and_stepwise_equals_sequence(variant):
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(variant=variant)).eval()
+    b = _student_batch()
+    with torch.no_grad():
+        u, h = net(b)
+        assert u.shape == (2, 5, 9) and h.shape == (1, 2, 128) and (u.abs() <= 1).all()
+        hs = None
+        for t in range(5):
+            ut, hs = net.step({k: v[:, t] for k, v in b.items()}, hs)
+            assert torch.allclose(ut, u[:, t], atol=1e-5)
+
+
+def test_gru_state_reset_at_episode_boundaries():
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(variant="tma")).eval()
+    a, b = _student_batch(B=1, T=4, seed=1), _student_batch(B=1, T=3, seed=2)
+    with torch.no_grad():
+        fresh, _ = net(b)
+        h = None
+        for t in range(4):
+            _, h = net.step({k: v[:, t] for k, v in a.items()}, h)
+        assert h.abs().sum() > 0
+        outs = []
+        for t in range(3):
+            ut, h = net.step({k: v[:, t] for k, v in b.items()}, h, reset=torch.tensor([t == 0]))
+            outs.append(ut)
+        assert torch.allclose(torch.stack(outs, 1), fresh, atol=1e-5)
+        # without the reset the carried state changes the action
+        h2 = None
+        for t in range(4):
+            _, h2 = net.step({k: v[:, t] for k, v in a.items()}, h2)
+        u_carry, _ = net.step({k: v[:, 0] for k, v in b.items()}, h2)
+        assert not torch.allclose(u_carry, fresh[:, 0], atol=1e-4)
+
+
+# ------------------------------------------------------------------------------ GAE / PPO
+
+def test_gae_hand_computed_with_episode_end_and_timeout_bootstrap():
+    gamma, lam = 0.5, 0.5
+    r = np.array([1.0, 2.0, 3.0])
+    v = np.array([0.5, 1.0, 2.0])
+    d = np.array([0.0, 1.0, 0.0])  # the episode ends after step 1
+    last = 4.0
+    adv, ret = gae(r, v, d, last, gamma, lam)
+    d2 = 3 + 0.5 * 4 - 2              # 3.0
+    d1 = 2 - 1.0                      # 1.0 (terminal: no bootstrap)
+    d0 = 1 + 0.5 * 1.0 - 0.5          # 1.0
+    a2, a1 = d2, d1
+    a0 = d0 + 0.25 * a1               # 1.25
+    assert np.allclose(adv, [a0, a1, a2]) and np.allclose(ret, adv + v)
+    # a time-out at step 1 bootstraps r_1 with gamma * V(s_final) = 0.5 * 6
+    adv_t, _ = gae(r, v, d, last, gamma, lam, timeouts=[0, 1, 0], timeout_values=[0, 6.0, 0])
+    assert np.isclose(adv_t[1], 1.0 + 3.0) and np.isclose(adv_t[0], 1.0 + 0.25 * 4.0)
+    # batched (T, E) equals per-column
+    A, _ = gae(np.stack([r, r[::-1]], 1), np.stack([v, v], 1), np.stack([d, d], 1), np.array([last, 0.0]), gamma, lam)
+    assert np.allclose(A[:, 0], adv)
+
+
+def test_ppo_loss_hand_computed_clipping():
+    old = torch.zeros(2)
+    logp = torch.log(torch.tensor([1.5, 1.5]))
+    adv = torch.tensor([1.0, -1.0])
+    values, old_values, returns = torch.tensor([2.0, 0.0]), torch.tensor([0.0, 0.0]), torch.tensor([2.0, 1.0])
+    t = ppo_loss(logp, old, adv, values, old_values, returns, torch.tensor([0.5, 0.5]), clip=0.2, value_clip=0.2,
+                 value_coef=0.5, entropy_coef=0.1)
+    # surrogate: -mean(min(1.5·1, 1.2·1), min(-1.5, -1.2)) = -mean(1.2, -1.5) = 0.15
+    assert torch.isclose(t["surrogate"], torch.tensor(0.15))
+    # value: sample 0: max((2-2)², (0.2-2)²) = 3.24; sample 1: max(1, 1) = 1 -> 2.12
+    assert torch.isclose(t["value"], torch.tensor(2.12))
+    assert torch.isclose(t["loss"], torch.tensor(0.15 + 0.5 * 2.12 - 0.1 * 0.5))
+    assert torch.isclose(t["clip_fraction"], torch.tensor(1.0))
+
+
+def test_ppo_update_raises_the_probability_of_advantaged_actions():
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(hidden=(32,), d=8, d_g=8, d_o=8, init_log_std=-0.5))
+    b = _teacher_batch(B=16, seed=3)
+    with torch.no_grad():
+        dist = net.distribution(b)
+        a = dist.sample()
+        logp = dist.log_prob(a).sum(-1)
+        values = net.value(b)
+    adv = torch.linspace(-1, 1, 16)
+    batch = {"obs": b, "actions": a, "logp": logp, "values": values, "advantages": adv, "returns": values + adv}
+    ppo = PPO(net, PPOConfig(learning_rate=1e-3, epochs=4, minibatches=2, critic_warmup=0, bc_coef=0.0),
+              torch.Generator().manual_seed(0))
+    stats = ppo.update(batch)
+    with torch.no_grad():
+        new = net.distribution(b).log_prob(a).sum(-1)
+    gain = (new - logp)
+    assert gain[adv > 0.5].mean() > gain[adv < -0.5].mean()
+    assert {"surrogate", "value", "approx_kl", "std"} <= set(stats)
+
+
+def test_ppo_critic_warmup_leaves_the_actor_alone():
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(hidden=(16,), d=8, d_g=8, d_o=8))
+    b = _teacher_batch(B=8)
+    with torch.no_grad():
+        u0, _ = net(b)
+        dist = net.distribution(b)
+        a = dist.sample()
+        v = net.value(b)
+    batch = {"obs": b, "actions": a, "logp": dist.log_prob(a).sum(-1), "values": v,
+             "advantages": torch.randn(8), "returns": v + 1.0}
+    PPO(net, PPOConfig(critic_warmup=1)).update(batch)
+    with torch.no_grad():
+        assert torch.allclose(net(b)[0], u0) and not torch.allclose(net.value(b), v)
+
+
+# ---------------------------------------------------------------------------------- DAgger
+
+def _episode(T, value=0.0):
+    return {"x": np.full((T, 2), value, np.float32), "label": np.full((T, 9), value, np.float32)}
+
+
+def test_dagger_aggregation_schedule_and_cap():
+    agg = Aggregate(max_steps=10)
+    agg.add(_episode(4, 1))
+    agg.add(_episode(5, 2))
+    assert (len(agg), agg.n_steps) == (2, 9)
+    agg.add(_episode(3, 3))  # 12 > 10: the oldest goes
+    assert (len(agg), agg.n_steps) == (2, 8) and agg.episodes[0]["x"][0, 0] == 2
+    flat = agg.flat(["x", "label"])
+    assert flat["x"].shape == (8, 2) and flat["label"][-1, 0] == 3
+    with pytest.raises(ValueError):
+        agg.add({"x": np.zeros((2, 2)), "label": np.zeros((3, 9))})
+    assert [beta_schedule(i, 1.0, 0.5) for i in range(3)] == [1.0, 0.5, 0.25]
+    rng = np.random.default_rng(0)
+    picks = [mix(np.zeros(9), np.ones(9), 0.25, rng)[0] for _ in range(2000)]
+    assert abs(np.mean(picks) - 0.25) < 0.03
+    assert mix(np.zeros(9), np.ones(9), 0.0, rng)[0] == 0 and mix(np.zeros(9), np.ones(9), 1.0, rng)[0] == 1
+
+
+def test_held_images_and_padding():
+    img = np.arange(4, dtype=np.uint8)[:, None, None, None] * np.ones((4, 2, 2, 3), np.uint8)
+    ages = np.array([[0, -1], [1, 0], [2, 0], [-1, 1]])
+    held = held_images(img, ages)
+    assert held[1, 0, 0, 0] == 0 and held[2, 0, 0, 0] == 0 and held[3, 0].max() == 0
+    assert held[0, 1].max() == 0 and held[3, 1, 0, 0] == 2
+    eps = [{"img": img, "held_age": ages, "label": np.ones((4, 9), np.float32)},
+           {"img": img[:2], "held_age": ages[:2], "label": np.ones((2, 9), np.float32)}]
+    batch, valid = pad_episodes(eps, ["held", "label"])
+    assert batch["held"].shape == (2, 4, 2, 2, 3) and valid.tolist() == [[True] * 4, [True, True, False, False]]
+    pred = torch.zeros(2, 4, 9)
+    assert torch.isclose(masked_mse(pred, batch["label"], valid), torch.tensor(9.0))
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+@pytest.mark.parametrize("kind", ["teacher", "student"])
+def test_checkpoint_round_trip(tmp_path, kind):
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(pooling="mean")) if kind == "teacher" else StudentNet(StudentConfig(variant="thm"))
+    path = ckpt.save(tmp_path / "m.pt", kind, net, {"command": "test"})
+    assert path.exists() and (tmp_path / "m.json").exists()
+    doc = json.loads((tmp_path / "m.json").read_text())
+    assert doc["kind"] == kind and doc["meta"]["command"] == "test"
+    state = torch.load(path, weights_only=True)  # tensors only
+    assert set(state) == set(net.state_dict())
+    net2, doc2 = ckpt.load(tmp_path / "m", kind)
+    b = _teacher_batch() if kind == "teacher" else _student_batch()
+    with torch.no_grad():
+        assert torch.equal(net.eval()(b)[0], net2(b)[0])
+    other = "student" if kind == "teacher" else "teacher"
+    with pytest.raises(ckpt.CheckpointError):
+        ckpt.load(path, other)
+
+
+def test_load_policy_checks_the_variant(tmp_path):
+    from learning.policies import load_policy
+
+    ckpt.save(tmp_path / "s.pt", "student", StudentNet(StudentConfig(variant="cnn")))
+    assert load_policy("student-cnn", tmp_path / "s.pt").name == "student-cnn"
+    assert load_policy("student", tmp_path / "s.pt").name == "student-cnn"
+    with pytest.raises(ValueError, match="holds a student-cnn"):
+        load_policy("student-tma", tmp_path / "s.pt")
+    with pytest.raises(ValueError):
+        load_policy("student", None)
+
+
+# ---------------------------------------------------------------------------- determinism
+
+def test_seeded_determinism_of_init_and_training():
+    from learning.dagger import train_teacher_bc
+
+    def run():
+        torch.manual_seed(7)
+        net = TeacherNet(TeacherConfig(hidden=(32,)))
+        g = np.random.default_rng(1)
+        agg = Aggregate()
+        for _ in range(2):
+            b = _teacher_batch(B=20, seed=int(g.integers(100)))
+            ep = {k: v.numpy() for k, v in b.items()}
+            ep["label"] = np.tanh(g.normal(size=(20, 9))).astype(np.float32)
+            agg.add(ep)
+        opt = torch.optim.Adam(net.parameters(), 1e-3)
+        losses = train_teacher_bc(net, agg, opt, epochs=3, batch_size=16, rng=np.random.default_rng(0))
+        return losses, net(_teacher_batch())[0]
+
+    (l1, u1), (l2, u2) = run(), run()
+    assert l1 == l2 and torch.equal(u1, u2)
+    assert l1[-1] < l1[0]
+
+
+# ---------------------------------------------------------------- features on a dummy world
+
+def _frame(view, mask, depth=0.8, step=0):
+    from perception import CameraFrame, default_intrinsics
+
+    d = np.where(mask, depth, 0.0).astype(np.float32)
+    return CameraFrame(mask.astype(bool), d, default_intrinsics(96, 54), np.eye(4), view=view, time=0.16 * step)
+
+
+def _dummy_obs(step, forward_visible=True, wrist_visible=True):
+    mask = np.zeros((54, 96), bool)
+    mask[20:30, 40:52] = True
+    empty = np.zeros_like(mask)
+    T_ab = np.eye(4)
+    T_ab[:3, 3] = [0.0, 0.0, 0.5]
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = [0.6, 0.1, 0.45]
+    T_ee = np.eye(4)
+    T_ee[:3, 3] = [0.3, 0.0, 0.2]
+    return SimpleNamespace(
+        step=step, views={"forward": _frame("forward", mask if forward_visible else empty, step=step),
+                          "wrist": _frame("wrist", mask if wrist_visible else empty, 0.4, step)},
+        base_pose_world=np.eye(4), arm_base_world=T_ab, ee_pose_arm_base=T_ee, ee_goal=np.zeros(6),
+        gripper_q=-0.5, gripper_holding=False, base_velocity=np.array([0.1, 0.0]), object_pose_world=T_obj,
+        object_category="mug", table_height=0.4)
+
+
+def test_grasp_candidates_in_the_arm_base_frame():
+    P = np.eye(4)
+    P[:3, 3] = [0.0, 0.0, 0.05]
+    grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
+    G, mask = grasp_candidates(_dummy_obs(0), grasps, n=3)
+    assert mask.tolist() == [1, 0, 0]
+    assert np.allclose(G[0, :3], [0.6, 0.1, -0.0])       # 0.45 + 0.05 − 0.5
+    assert np.allclose(G[0, 3:6], [1, 0, 0]) and np.allclose(G[0, 6:9], [0, 0, 1])
+    assert np.isclose(G[0, 9], 0.04) and np.isclose(G[0, 10], 0.7) and np.allclose(G[0, 11:14], [0.3, 0.1, -0.2])
+    tf = TeacherFeaturizer(n_grasps=3)
+    tf.reset(_dummy_obs(0), grasps, (0.12, 0.09, 0.08))
+    f = tf(_dummy_obs(0))
+    assert f["f_o"].shape == (16,) and f["f_o"][3 + 4] == 1.0  # mug one-hot
+    assert np.isclose(f["xi"][-1], -0.1)                       # table 0.4 − arm base 0.5
+
+
+def test_quantized_view_and_student_featurizer_hold():
+    mask = np.zeros((2, 3), bool)
+    mask[0, :2] = True
+    depth = np.array([[1.5, 0.0, 2.0], [1.0, 1.0, 1.0]])
+    q = quantize_view(mask, depth)
+    assert q.tolist() == [[2 + int(0.5 * 253), 1, 0], [0, 0, 0]]
+    sf = StudentFeaturizer(window=4, hold=3)
+    vis = [True, False, False, False, False]  # forward seen at step 0 only
+    outs = [sf(_dummy_obs(t, forward_visible=v)) for t, v in enumerate(vis)]
+    ages = [o["held_age"][0] for o in outs]
+    assert ages == [0, 1, 2, 3, -1]                     # held for K = 3 steps, then nothing
+    assert np.array_equal(outs[3]["held"][0], outs[0]["img"][0]) and outs[4]["held"][0].max() == 0
+    assert outs[1]["img"][0].max() == 0                 # the current image is empty
+    o = outs[2]
+    assert o["tokens"].shape == (10, TOKEN_DIM) and o["token_valid"].dtype == bool
+    assert o["token_valid"][:4].tolist() == [False, True, False, False]   # forward t−3..t: only step 0
+    assert o["token_valid"][4:8].tolist() == [False, True, True, True]      # wrist: every step since 0
+    sf.reset()
+    assert sf(_dummy_obs(0, False, False))["token_valid"].sum() == 0
+
+
+def test_student_policy_resets_its_memory_between_episodes():
+    from learning.policies import StudentPolicy, TeacherPolicy
+
+    torch.manual_seed(0)
+    pol = StudentPolicy(StudentNet(StudentConfig(variant="tma")))
+    pol.reset(_dummy_obs(0))
+    first = [pol.act(_dummy_obs(t)) for t in range(3)]
+    pol.reset(_dummy_obs(0))
+    again = [pol.act(_dummy_obs(t)) for t in range(3)]
+    assert all(np.allclose(a, b) for a, b in zip(first, again)) and first[0].shape == (9,)
+    t = TeacherPolicy(TeacherNet())
+    P = np.eye(4)
+    t.reset(_dummy_obs(0), SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7])), (0.1, 0.1, 0.1))
+    a = t.act(_dummy_obs(0))
+    assert a.shape == (9,) and np.all(np.abs(a) <= 1) and np.isclose(t.last_alpha[0], 1.0)
+
+
+def test_importing_learning_does_not_import_torch():
+    code = "import sys, learning, learning.features; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
