@@ -115,7 +115,7 @@ class TrainConfig:
             raise ValueError("iterations must be >= 0 and episodes >= 1")
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
+    def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
         known = {f for f in cls.__dataclass_fields__}
         unknown = sorted(set(d) - known - {"comment"})
@@ -142,6 +142,28 @@ def load_config(path, kind: str) -> TrainConfig:
 
 
 # ----------------------------------------------------------------------------------- workers
+
+def graspable_objects(objects: str) -> list[str]:
+    """The split's objects that have offline grasp candidates (an object whose cached set is
+    empty cannot be grasped by the expert either; it is left out of training, with a note)."""
+    from .grasps import NoGraspFound, grasps_for
+    from .world.objects import object_library, resolve_object
+
+    specs = object_library(objects) if objects in ("seen", "unseen") else [resolve_object(objects)]
+    names, skipped = [], []
+    for spec in specs:
+        try:
+            grasps_for(spec)
+            names.append(spec.name)
+        except NoGraspFound:
+            skipped.append(spec.name)
+    if skipped:
+        print(f"training leaves out {len(skipped)} object(s) without grasp candidates: {', '.join(skipped)}",
+              file=sys.stderr)
+    if not names:
+        raise ValueError(f"no object of {objects!r} has grasp candidates")
+    return names
+
 
 def _state_bytes(net) -> bytes:
     import torch
@@ -255,7 +277,11 @@ class Worker:
         from learning.features import TeacherFeaturizer
 
         env = self._env
-        env.reset()
+        if not hasattr(self, "_ppo_objects"):
+            self._ppo_objects = graspable_objects(self.cfg.objects)
+            self._ppo_rng = np.random.default_rng([self.cfg.seed, self.id, 11])
+        obj = self._ppo_objects[int(self._ppo_rng.integers(len(self._ppo_objects)))]
+        env.reset(options={"object": obj})
         u = env.unwrapped
         self._oracle = self._expert()
         self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
@@ -278,7 +304,7 @@ class Worker:
                                  objects=cfg.objects, max_steps=cfg.max_steps)
             u = self._env.unwrapped
             u.task.config = replace(u.task.config, render_views=False)  # the teacher reads no views
-            self._env.reset(seed=cfg.seed * 1000 + self.id + 1)
+            self._env.reset(seed=cfg.seed * 1000 + self.id + 1, options={"object": graspable_objects(cfg.objects)[0]})
             self._env_reset()
         net = self._net("teacher", model_cfg, state)
         u = self._env.unwrapped
@@ -322,7 +348,7 @@ def _worker_main(conn, cfg_dict: dict, worker_id: int) -> None:
         name, kwargs = msg
         try:
             conn.send(("ok", getattr(w, name)(**kwargs)))
-        except Exception as exc:  # hand the error to the parent, keep serving
+        except Exception as exc:  # noqa: BLE001  (hand any error to the parent, keep serving)
             import traceback
 
             conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
@@ -552,11 +578,7 @@ class Trainer:
 
     # -- loops ------------------------------------------------------------------------------
     def _objects(self) -> list[str]:
-        from .world.objects import object_library, resolve_object
-
-        if self.cfg.objects in ("seen", "unseen"):
-            return [s.name for s in object_library(self.cfg.objects)]
-        return [resolve_object(self.cfg.objects).name]
+        return graspable_objects(self.cfg.objects)
 
     def _bar(self, total, desc):
         from tqdm import tqdm
@@ -564,8 +586,6 @@ class Trainer:
         return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
 
     def run_dagger(self) -> dict:
-        import torch
-
         from learning.dagger import beta_schedule, train_student, train_teacher_bc
 
         cfg, d = self.cfg, self.cfg.dagger
@@ -583,7 +603,7 @@ class Trainer:
                                           "model_cfg": self.model_cfg}))
             t0 = time.perf_counter()
             bar = self._bar(d.episodes, f"dagger {it} collect (β={beta:.2f})")
-            results = self.group.map(calls, on_result=lambda r: bar.update(1))
+            results = self.group.map(calls, on_result=lambda r, bar=bar: bar.update(1))
             bar.close()
             collect_s = time.perf_counter() - t0
             episodes = [r["episode"] for r in results]
@@ -601,7 +621,7 @@ class Trainer:
             bar = self._bar(d.epochs * n_batches, f"dagger {it} train")
             samples = [0]
 
-            def on_batch(loss, n):
+            def on_batch(loss, n, bar=bar, samples=samples):
                 samples[0] += n
                 bar.update(1)
                 bar.set_postfix(loss=f"{loss:.4f}")
@@ -662,14 +682,14 @@ class Trainer:
             collect_s = time.perf_counter() - t0
             t1 = time.perf_counter()
 
-            def cat(key):
+            def cat(key, chunks=chunks):
                 return np.stack([c[key] for c in chunks], axis=1)  # (T, E)
 
             adv, ret = gae(cat("rewards"), cat("values"), cat("dones"), np.array([c["last_value"] for c in chunks]),
                            p.gamma, p.lam, cat("timeouts"), cat("timeout_values"))
             T, E = adv.shape
 
-            def flat(a):
+            def flat(a, T=T, E=E):
                 return torch.from_numpy(np.ascontiguousarray(a.reshape(T * E, *a.shape[2:]))).to(self.device)
 
             obs = {k: flat(np.stack([c["obs"][k] for c in chunks], axis=1)) for k in chunks[0]["obs"]}

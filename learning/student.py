@@ -65,7 +65,7 @@ class StudentConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StudentConfig":
+    def from_dict(cls, d: dict) -> StudentConfig:
         d = dict(d)
         if "head" in d:
             d["head"] = tuple(d["head"])

@@ -50,7 +50,7 @@ class TeacherConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TeacherConfig":
+    def from_dict(cls, d: dict) -> TeacherConfig:
         d = dict(d)
         if "hidden" in d:
             d["hidden"] = tuple(d["hidden"])

@@ -53,3 +53,15 @@ def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
     assert main(["train", "student", "--config", str(cfg_path), "--out", str(out_s), "--resume", "--no-progress"]) == 0
     assert len(list(csv.DictReader((out_s / "log.csv").open()))) == 2
     assert main(["train", "student", "--config", str(cfg_path), "--out", str(out_s), "--no-progress"]) == 2
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    from devigrasp.train import load_config
+
+    paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "learning").glob("*.json"))
+    assert len(paths) >= 4
+    for p in paths:
+        cfg = load_config(p, p.name.split("_")[0])
+        assert cfg.dagger.iterations >= 1

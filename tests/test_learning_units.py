@@ -16,18 +16,25 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from learning import checkpoint as ckpt  # noqa: E402
-from learning.dagger import Aggregate, beta_schedule, held_images, masked_mse, mix, pad_episodes  # noqa: E402
-from learning.features import (  # noqa: E402
+from learning import checkpoint as ckpt
+from learning.dagger import (
+    Aggregate,
+    beta_schedule,
+    held_images,
+    masked_mse,
+    mix,
+    pad_episodes,
+)
+from learning.features import (
     TOKEN_DIM,
     StudentFeaturizer,
     TeacherFeaturizer,
     grasp_candidates,
     quantize_view,
 )
-from learning.ppo import PPO, PPOConfig, gae, ppo_loss  # noqa: E402
-from learning.student import StudentConfig, StudentNet, TemporalMemoryAttention  # noqa: E402
-from learning.teacher import GraspAttention, TeacherConfig, TeacherNet  # noqa: E402
+from learning.ppo import PPO, PPOConfig, gae, ppo_loss
+from learning.student import StudentConfig, StudentNet, TemporalMemoryAttention
+from learning.teacher import GraspAttention, TeacherConfig, TeacherNet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -280,7 +287,7 @@ def test_checkpoint_round_trip(tmp_path, kind):
     assert doc["kind"] == kind and doc["meta"]["command"] == "test"
     state = torch.load(path, weights_only=True)  # tensors only
     assert set(state) == set(net.state_dict())
-    net2, doc2 = ckpt.load(tmp_path / "m", kind)
+    net2, _ = ckpt.load(tmp_path / "m", kind)
     b = _teacher_batch() if kind == "teacher" else _student_batch()
     with torch.no_grad():
         assert torch.equal(net.eval()(b)[0], net2(b)[0])
@@ -408,6 +415,6 @@ def test_student_policy_resets_its_memory_between_episodes():
 
 def test_importing_learning_does_not_import_torch():
     code = "import sys, learning, learning.features; print('torch' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], check=False, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
