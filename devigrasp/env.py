@@ -24,8 +24,8 @@ visual (deployable)
 Action: the normalized 9-D command of DESIGN §3 in [-1, 1] (``devigrasp.task``).
 
 Reward (documented for the learning package; VBC-style terms): ``-0.5·d(ee, object)``
-(approach), ``+2·max(0, lift)`` with lift the object's rise [m] capped at 0.35, ``+1`` per step
-while the object is held lifted, ``+10`` on success, ``-0.02·‖a_t − a_{t−1}‖₁`` (action rate),
+(approach), ``+2·(lift_t − lift_{t−1})`` with lift the object's rise [m] clipped to [0, 0.35]
+(so the episode total is 2·max lift), ``+1`` per step while the object is held lifted, ``+10`` on success, ``-0.02·‖a_t − a_{t−1}‖₁`` (action rate),
 ``-5`` on a failure termination.
 
 Make it with ``gymnasium.make("devigrasp.env:devigrasp/DeViGrasp-v0", ...)`` (Gymnasium imports
