@@ -157,6 +157,7 @@ class WholeBodyQP:
             self.arm_joints.set_joints({n: float(model.q_stand[model.joint(n)]) for n in sp.arm_joints})
         self._active = [True] * 4
         self._flat = [True] * 4
+        self._normals = [None] * 4
         self._tau = np.zeros(model.n_joints)
         self._limit = model.effort_limit * cfg.torque_tolerance
         self._limit_mask = np.ones(model.n_joints, bool)
@@ -169,17 +170,27 @@ class WholeBodyQP:
             self.contacts[i].active = active
             self._active[i] = active
         if normal is not None and active:
-            n = np.asarray(normal, float)
+            n = normal
             if n[2] > 0.9999:  # flat: the common case, keep it cheap
                 if self._flat[i]:
                     return
                 self.contacts[i].R_world_surface = np.eye(3)
                 self._flat[i] = True
                 return
-            a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            x = a - a.dot(n) * n
-            x /= np.linalg.norm(x)
-            self.contacts[i].R_world_surface = np.column_stack([x, np.cross(n, x), n])
+            last = self._normals[i]
+            if not self._flat[i] and last is not None and abs(last[0] - n[0]) + abs(last[1] - n[1]) + abs(
+                    last[2] - n[2]) < 1e-9:
+                return  # a stance foot keeps its foothold's normal: nothing to rebuild
+            nx, ny, nz = float(n[0]), float(n[1]), float(n[2])
+            ax, ay = (1.0, 0.0) if abs(nx) < 0.9 else (0.0, 1.0)
+            d = ax * nx + ay * ny
+            x = np.array([ax - d * nx, ay - d * ny, -d * nz])
+            x /= math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+            y = np.array([ny * x[2] - nz * x[1], nz * x[0] - nx * x[2], nx * x[1] - ny * x[0]])
+            R = np.empty((3, 3))
+            R[:, 0], R[:, 1], R[:, 2] = x, y, (nx, ny, nz)
+            self.contacts[i].R_world_surface = R
+            self._normals[i] = (nx, ny, nz)
             self._flat[i] = False
 
     def problem_snapshot(self) -> dict:
