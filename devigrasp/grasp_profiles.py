@@ -37,17 +37,64 @@ _G_APERTURE0 = 0.03
 _G_APERTURE_SPAN = 0.067
 
 
+PIVOT_X = R.GRIPPER_PIVOT_X
+"""x of the moving jaw's pivot in the gripperStator frame [m] (its z is 0)."""
+PAD_OFFSET = -R.FIXED_PAD_Z
+"""The pad surfaces lie this far below the pivot axis [m] (both at z = −9 mm when closed)."""
+FIRST_CONTACT_REACH = 0.087
+"""[m] along the moving jaw from its pivot, the farthest a flat object's top edge may meet it
+for the jaw to close onto the object's side (lab: a 50 mm box held from 20 mm below its top at
+pinch_x 0.145, 9/10, and failed from 5-15 mm, 8/24, where the jaw tip landed on the top face;
+a 60 mm box from 25 mm, 7/8). The geometric tip is at 0.100 m; the rounded tip and the jaw's
+recess cost the rest."""
+
+
+def max_top_x(width: float, clearance: float) -> float:
+    """Largest gripperStator x [m] at which the object's top edge on the moving jaw's side may
+    sit so that the closing jaw meets that edge with its pad, not the object's top face with its
+    tip: the edge at z = FIXED_PAD_Z + clearance + width is within FIRST_CONTACT_REACH of the
+    pivot along the jaw (the jaw line passes PAD_OFFSET from the pivot)."""
+    z = R.FIXED_PAD_Z + clearance + width
+    r2 = FIRST_CONTACT_REACH ** 2 + PAD_OFFSET ** 2 - z * z
+    return PIVOT_X + math.sqrt(r2) if r2 > 0 else PIVOT_X
+
+
+def candidate_geometry(T_grasp: np.ndarray, size) -> tuple[float, float, float]:
+    """(height, depth, down) of a pinch-frame pose in the object frame (z up, resting on z=0):
+    the contact midpoint's height above the resting plane, how far the object's bounding box
+    extends from it back toward the palm (along −x), and the approach's downward component."""
+    T = np.asarray(T_grasp, float)
+    o, x = T[:3, 3], T[:3, 0]
+    half = np.asarray(size, float) / 2
+    lo = np.array([-half[0], -half[1], 0.0])
+    hi = np.array([half[0], half[1], 2 * half[2]])
+    d = -x
+    t = np.inf
+    for k in range(3):
+        if abs(d[k]) > 1e-9:
+            t = min(t, max((lo[k] - o[k]) / d[k], (hi[k] - o[k]) / d[k]))
+    return float(o[2]), float(max(0.0, t)), float(-x[2])
+
+
 @dataclass(frozen=True)
 class GraspProfile:
     """Execution geometry of one grasp (lengths [m], angles [rad], torque [N·m])."""
 
     pinch_x: float = R.GRASP_X
+    """Preferred along-jaw position of the contact midpoint (gripperStator frame)."""
     fixed_jaw_clearance: float = 0.008
     open_margin: float = 0.038
     close_torque: float = 4.0
     approach_tilt: float = 0.0
     tilt_weight: float = 0.0
     min_pinch_height: float = 0.0
+    edge_rule: bool = False
+    """Slide the pinch toward the palm (down to ``min_pinch_x``) until the object's top edge
+    is where the closing jaw meets it with its pad (``max_top_x``); candidates for which no
+    position works rank after those for which one does."""
+    min_pinch_x: float = 0.125
+    tip_clearance: float = 0.004
+    """[m] the jaw tips stay this high above the resting plane (``edge_rule``)."""
     min_pinch_depth: float = 0.0
     max_pinch_depth: float = 1.0
     name: str = "default"
@@ -59,22 +106,36 @@ class GraspProfile:
         if self.fixed_jaw_clearance < 0 or self.open_margin < 0 or self.close_torque <= 0:
             raise ValueError("clearance and margin must be >= 0, close_torque > 0")
 
-    @property
-    def tip_shift(self) -> float:
-        """How much nearer the tips than ``GRASP_X`` the pinch sits [m]."""
-        return self.pinch_x - R.GRASP_X
+    def pinch_x_for(self, T_grasp: np.ndarray, width: float, size) -> tuple[float, bool]:
+        """(pinch_x, feasible) for one candidate (pinch-frame pose in the object frame)."""
+        height, depth, down = candidate_geometry(T_grasp, size)
+        ok = height >= self.min_pinch_height and self.min_pinch_depth <= depth <= self.max_pinch_depth
+        if not self.edge_rule:
+            return self.pinch_x, ok
+        x_edge = max_top_x(width, self.fixed_jaw_clearance) + depth  # deepest-allowed top edge
+        x_tips = R.PAD_X_RANGE[1] + self.tip_clearance - height / max(down, 0.2)  # tips above the table
+        x = min(self.pinch_x, x_edge)
+        x = max(x, x_tips, self.min_pinch_x)
+        return min(x, R.PAD_X_RANGE[1]), ok and x <= x_edge + 1e-9
 
-    def grasp_point_pose(self, T_grasp: np.ndarray, width: float) -> np.ndarray:
+    def grasp_point_pose(self, T_grasp: np.ndarray, width: float, pinch_x: float | None = None) -> np.ndarray:
         """``grasp_point`` pose (same frame as ``T_grasp``) that realises a pinch-frame pose.
 
         The contact midpoint lands at ``pinch_x`` along the jaws, the fixed pad
         ``fixed_jaw_clearance`` off the fixed contact: the pinch frame is moved by
         −clearance·z and −(pinch_x − GRASP_X)·x, then ``grasps.grasp_point_pose`` applies.
         """
+        px = self.pinch_x if pinch_x is None else pinch_x
         T = np.array(T_grasp, dtype=float, copy=True)
-        T[:3, 3] -= self.fixed_jaw_clearance * T[:3, 2] + self.tip_shift * T[:3, 0]
+        T[:3, 3] -= self.fixed_jaw_clearance * T[:3, 2] + (px - R.GRASP_X) * T[:3, 0]
         T[:3, 3] -= (width - R.NOMINAL_GRASP_WIDTH) / 2 * T[:3, 2]
         return T
+
+    def execution_pose(self, T_grasp: np.ndarray, width: float, size) -> tuple[np.ndarray, bool]:
+        """(``grasp_point`` pose in the candidate's frame, feasible) for a candidate given in
+        the object frame; ``size`` is the object's bounding box (``ObjectSpec.size``)."""
+        px, ok = self.pinch_x_for(T_grasp, width, size)
+        return self.grasp_point_pose(T_grasp, width, px), ok
 
     def aperture(self, width: float) -> float:
         """Tip aperture [m] to open to before closing on an object ``width`` wide."""
@@ -110,15 +171,58 @@ def baseline_for(spec, width: float) -> GraspProfile:
     return BASELINE.with_(pinch_x=R.GRASP_X + (0.010 if width > 0.025 else 0.0))
 
 
-PROFILES: dict[str, GraspProfile] = {}
-"""Per category (filled below with the lab's figures)."""
+PROFILES: dict[str, GraspProfile] = {
+    # Lab, 4 trials per object unless said, `python -m devigrasp.grasplab`; before = BASELINE.
+    "ball": GraspProfile(
+        pinch_x=0.142, fixed_jaw_clearance=0.003, name="ball",
+        # golf/050/orange, 4 each: clearance 8 mm 6/12 (the jaw pressed the ball into the table
+        # before the fixed pad touched it; lifting dragged it to the fixed tip and out), 3 mm
+        # 9/12, 2 mm and 4 mm at pinch_x 0.137/0.142/0.146 12/12 each; 0 mm knocked 12/12 over
+        # on the way down. 0.149 (centre at the very tip) 6/12: it slides off the pad's end.
+    ),
+    "box": GraspProfile(
+        pinch_x=0.145, fixed_jaw_clearance=0.003, edge_rule=True, min_pinch_x=0.145,
+        approach_tilt=0.0, tilt_weight=0.3, name="box",
+        # 50 mm cube by pinch depth (object top above the midpoint), 8 each: 5-12 mm 2/8,
+        # 10-17 mm 4/8, 15-22 mm 2/8 (the jaw tip lands on the top face and presses the box
+        # into the table), 20-27 mm 7/8, 20-40 mm 9/10; 60 mm box: 25-32 mm 7/8. Sliding the
+        # pinch deeper instead (pinch_x down to 0.125) failed 4/8: keep 0.145 and rank by the
+        # edge rule (max_top_x). Tilted approaches (down < 0.9) closed on nothing: prefer
+        # vertical. 0.149: 4/10; 0.135: 8/10 with 43° in-hand rotation (0.140-0.145: 24-27°).
+    ),
+    "bottle": GraspProfile(
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.008, name="bottle",
+        # water/soda/wine/oval: caps pinched 4-5 mm below their top slipped off (7/16 at
+        # clearance 3 mm); candidates pinched >= 8 mm below the top first: 11/16 (>= 12 mm:
+        # 11/16, fewer reachable). Spinning friction 0.05 on the jaws did not help (1/8).
+    ),
+    "bowl": GraspProfile(
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, name="bowl",
+        # soup/deep 8/8 at 3 mm and 5 mm (baseline 8 mm: 35/42 over all 7 bowls, 3 knocked).
+    ),
+    "mug": GraspProfile(
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, name="mug",
+        # classic/paper 6/8 at 3 mm, both failures unreachable from 0.42 m (baseline 24/36,
+        # all 12 failures unreachable).
+    ),
+    "tool": GraspProfile(
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.006, name="tool",
+        # brush/hammer/flashlight/screwdriver at 3 mm: pinch_x 0.142 7/16, 0.135 10/16; the
+        # failures pinch the hammer head or the brush at its top edge (depth 0-1 mm).
+    ),
+}
+"""Per category; see each entry's comment for the measurements."""
 
 
 def profile_for(spec, width: float) -> GraspProfile:
-    """The execution profile for an object (``ObjectSpec`` or anything with ``category``)
-    pinched ``width`` [m] wide; unknown categories (user files) get the width rule alone."""
-    category = getattr(spec, "category", None) or "user"
-    base = PROFILES.get(category)
-    if base is None:
-        return baseline_for(spec, width)
-    return base
+    """The execution profile for an object (``ObjectSpec``, anything with ``category``, or a
+    category name) pinched ``width`` [m] wide. Unknown categories (user files) get the width
+    rule: the ball profile's placement (3 mm clearance, pinch 7 mm nearer the tips) for
+    objects wider than 25 mm, the pad centre for narrower ones."""
+    category = spec if isinstance(spec, str) else (getattr(spec, "category", None) or "user")
+    prof = PROFILES.get(category)
+    if prof is not None:
+        return prof
+    if width > 0.025:
+        return PROFILES["ball"].with_(name="user-wide")
+    return PROFILES["tool"].with_(min_pinch_depth=0.0, name="user")

@@ -79,6 +79,8 @@ class LabConfig:
     overrides: tuple = ()
     """(field, value) pairs applied to every trial's profile (the sweeps)."""
     max_candidates: int = 64
+    jaw_spinning_friction: float | None = None
+    """Override the jaws' spinning friction (World: 0.002) for a physics study; None keeps it."""
 
 
 @dataclass
@@ -90,6 +92,12 @@ class TrialResult:
     candidate: int = -1
     width: float = 0.0
     approach_down: float = 0.0
+    pinch_x: float = 0.0
+    """Where the contact midpoint sat along the jaws (gripperStator x) [m]."""
+    pinch_height: float = 0.0
+    """Contact midpoint above the resting plane [m]."""
+    pinch_depth: float = 0.0
+    """How far the object extends from the midpoint toward the palm [m]."""
     profile: dict = field(default_factory=dict)
     table_height: float = 0.0
     gripper_q: float = 0.0
@@ -159,6 +167,10 @@ class GraspLab:
             lname = pb.getJointInfo(w.robot_id, link, physicsClientId=c)[12].decode()
             if lname.startswith(("FR", "FL", "RR", "RL")):
                 pb.setCollisionFilterPair(w.robot_id, w.table_id, link, -1, 0, physicsClientId=c)
+        if self.cfg.jaw_spinning_friction is not None:
+            for link in ("gripperStator", "gripperMover"):
+                pb.changeDynamics(w.robot_id, w.link_index(link), spinningFriction=self.cfg.jaw_spinning_friction,
+                                  physicsClientId=c)
         T_ab = np.eye(4)
         T_ab[:3, 3] = w.link_pose(w.robot.arm_base_link)[:3, 3]
         return T_ab
@@ -196,19 +208,17 @@ class GraspLab:
             width = float(G.widths[i])
             prof = self.profile(spec, width)
             pinch = T_ab_obj @ G.poses[i]
-            h = pinch[2, 3] - T_ab_obj[2, 3]
-            if h < prof.min_pinch_height or not prof.min_pinch_depth <= spec.size[2] - h <= prof.max_pinch_depth:
-                continue
-            T_gp = T_ab_obj @ prof.grasp_point_pose(G.poses[i], width)
+            T_e, ok = prof.execution_pose(G.poses[i], width, spec.size)
+            T_gp = T_ab_obj @ T_e
             down = -T_gp[2, 0]
             top = max(0.0, down)
             clear = min(1.0, max(0.0, (pinch[2, 3] - T_ab_obj[2, 3]) / 0.03))
             near = math.exp(-np.linalg.norm(T_gp[:3, 3] - ee) / 0.3)
             score = wq * float(G.scores[i]) + wt * top + wc * clear + wn * near
-            score += prof.tilt_weight * prof.tilt_score(down)
-            rows.append((score, i, T_gp, width, prof))
-        rows.sort(key=lambda r: -r[0])
-        for score, i, T_gp, width, prof in rows:
+            score += prof.tilt_weight * prof.tilt_score(down) - (0.0 if ok else 1.0)  # as the policy
+            rows.append((ok, score, i, T_gp, width, prof))
+        rows.sort(key=lambda r: -r[1])
+        for ok, score, i, T_gp, width, prof in rows:
             q = self._reach(T_gp, self.q_home)
             if q is None:
                 continue
@@ -277,6 +287,9 @@ class GraspLab:
             i, T_gp, T_pre, q_g, q_pre, width, prof = plan
             res.candidate, res.width, res.approach_down = int(i), width, float(-T_gp[2, 0])
             res.profile = asdict(prof)
+            G = self._grasps_of(spec)
+            res.pinch_x = prof.pinch_x_for(G.poses[i], width, spec.size)[0]
+            res.pinch_height, res.pinch_depth, _ = GP.candidate_geometry(G.poses[i], spec.size)
             g_open = prof.open_angle(width)
             grip = w.joint_index(w.robot.gripper_joint)
             # settle the object, open, then the pre-grasp along the joint-space line from home
@@ -395,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="override a GraspProfile field for every trial (repeatable)")
     ap.add_argument("--standoff", type=float, default=LabConfig.standoff)
     ap.add_argument("--pose-noise", type=float, default=0.0)
+    ap.add_argument("--jaw-spinning-friction", type=float, default=None,
+                    help="physics study: the jaws' spinning friction (the World sets 0.002)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     if a.all:
@@ -403,12 +418,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         names = [s.name for s in O.object_library() if s.category in a.category]
     else:
         names = a.object
-    cfg = LabConfig(standoff=a.standoff, pose_noise=a.pose_noise, profile=a.profile, overrides=tuple(a.set))
+    cfg = LabConfig(standoff=a.standoff, pose_noise=a.pose_noise, profile=a.profile, overrides=tuple(a.set),
+                    jaw_spinning_friction=a.jaw_spinning_friction)
 
     def show(r: TrialResult):
         if not a.quiet:
             print(f"  {r.object:<22} seed {r.seed:>3} {r.outcome:<11} cand {r.candidate:>3} w {r.width * 1000:4.0f} mm "
-                  f"down {r.approach_down:4.2f} q {r.gripper_q:5.2f} rise {r.rise:6.3f} tilt {r.tilt_deg:5.1f}° "
+                  f"down {r.approach_down:4.2f} px {r.pinch_x * 1000:3.0f} h {r.pinch_height * 1000:3.0f} "
+                  f"d {r.pinch_depth * 1000:3.0f} q {r.gripper_q:5.2f} rise {r.rise:6.3f} tilt {r.tilt_deg:5.1f}° "
                   f"moved {r.moved_before_close * 1000:4.1f} mm  ({r.seconds:.1f} s)", flush=True)
 
     t0 = time.perf_counter()
