@@ -240,8 +240,9 @@ class ClassicalGraspPolicy:
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
         """Best reachable candidate as ``(score, T_world_grasp_point, T_world_pregrasp, width,
         index, yaw_flip, q_grasp)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
-        from ..grasps import grasp_point_pose
+        from ..grasp_profiles import profile_for
 
+        self._profile_category = obs.object_category
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         ee = obs.ee_pose_arm_base[:3, 3]
         best = None
@@ -254,13 +255,11 @@ class ClassicalGraspPolicy:
             T_ab_obj = T_ab_inv @ T_obj @ Tz
             for i in (range(len(self.grasps.widths)) if only is None else [only[0]]):
                 width = float(self.grasps.widths[i])
-                T_pinch = self.grasps.poses[i].copy()
-                T_pinch[:3, 3] -= self.cfg.fixed_jaw_clearance * T_pinch[:3, 2]  # gripper toward the fixed jaw
-                if width > self.cfg.wide_object:
-                    # the gap narrows toward the pivot: a wide object is pinched at the tips,
-                    # so centre it there (ROBOT-NOTES: x ≈ 0.145 m in the stator frame)
-                    T_pinch[:3, 3] -= self.cfg.wide_tip_shift * T_pinch[:3, 0]
-                T_gp = T_ab_obj @ grasp_point_pose(T_pinch, width)
+                # per-category execution geometry (grasp_profiles: pinch position along the
+                # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasplab
+                prof = profile_for(obs.object_category, width)
+                T_exec, feasible = prof.execution_pose(self.grasps.poses[i], width, self.size)
+                T_gp = T_ab_obj @ T_exec
                 approach = T_gp[:3, 0]
                 top = max(0.0, -approach[2])
                 clear = min(1.0, (T_ab_obj @ self.grasps.poses[i])[2, 3] - T_ab_obj[2, 3])
@@ -268,6 +267,7 @@ class ClassicalGraspPolicy:
                 near = math.exp(-np.linalg.norm(T_gp[:3, 3] - ee) / 0.3)
                 score = (self.cfg.w_quality * float(self.grasps.scores[i]) + self.cfg.w_top * top
                          + self.cfg.w_clear * clear + self.cfg.w_near * near)
+                score += prof.tilt_weight * prof.tilt_score(-approach[2]) - (0.0 if feasible else 1.0)
                 if best is not None and score <= best[0]:
                     continue
                 q = self._reach(T_gp, self._q_arm)
@@ -387,9 +387,11 @@ class ClassicalGraspPolicy:
         """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
         if self._plan is None:
             return 0.5
-        # ROBOT-NOTES: open to about the width + 30 mm (+ the fixed jaw's clearance)
-        aperture = self._plan[3] + 0.03 + self.cfg.fixed_jaw_clearance
-        return float(np.clip((aperture - 0.03) / 0.067, 0.0, 1.0))
+        # the profile's margin over the width (grasp_profiles; 38 mm as measured)
+        from ..grasp_profiles import profile_for
+
+        width = self._plan[3]
+        return profile_for(getattr(self, "_profile_category", None), width).open_command(width)
 
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
