@@ -86,6 +86,10 @@ class ClassicalConfig:
     standoff: float = 0.45
     """Target distance ahead of the arm base at which the base stops [m]."""
     standoff_tolerance: float = 0.04
+    edge_clearance: float = 0.12
+    """[m] closest the arm base comes to the table's face (front feet ~8 cm off it)."""
+    edge_band: tuple = (0.01, 0.10)
+    """[m] below the object's base height: where the table's face is looked for."""
     heading_tolerance: float = 0.08
     """[rad]"""
     k_v: float = 1.2
@@ -178,6 +182,7 @@ class ClassicalGraspPolicy:
         self._q_arm = self._q_home.copy()
         self._align_hist = []
         self._dwell = 0
+        self._edge_world = None
         self.object_world = None
         self.last_estimate = None
         self.log = []
@@ -185,6 +190,9 @@ class ClassicalGraspPolicy:
     # -- perception ------------------------------------------------------------------------
     def _estimate_object(self, obs: StepObservation):
         """World 4×4 object pose hypothesis, or None when the target is lost."""
+        fwd = obs.views.get("forward")
+        if fwd is not None and self.phase == Phase.APPROACH:
+            self._update_edge(obs, fwd)
         if self.estimator is None:
             return obs.object_pose_world.copy()
         observations = []
@@ -210,6 +218,54 @@ class ClassicalGraspPolicy:
         T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
         T[:3, 3] = origin
         return T
+
+    def _update_edge(self, obs: StepObservation, frame) -> None:
+        """Track the table's front face from the forward depth image (not the target mask).
+
+        Points just below the object's base height (``edge_band``: 1–10 cm under it, so the
+        terrain's steps and ramps, lower than any table top, are left out), in a corridor
+        ±0.35 m wide ahead of the arm base and nearer than the object, are the table's face
+        below its top edge; the 5th percentile of their distance along the heading is kept in
+        the world frame (the face leaves the view as the robot closes in; the table is static).
+        """
+        if self.object_world is None:
+            return
+        d = frame.depth[::2, ::2]
+        m = frame.mask[::2, ::2]
+        v, u = np.nonzero((d > 0.05) & (d < 2.5) & ~m)
+        if u.size < 5:
+            return
+        z = d[v, u].astype(float)
+        K = frame.K
+        x = (2 * u - K[0, 2]) / K[0, 0] * z
+        y = (2 * v - K[1, 2]) / K[1, 1] * z
+        T = frame.T_world_camera
+        pw = T[:3, :3] @ np.stack([x, y, z]) + T[:3, 3:4]
+        base_z = self.object_world[2, 3]
+        band = (pw[2] < base_z - self.cfg.edge_band[0]) & (pw[2] > base_z - self.cfg.edge_band[1])
+        if band.sum() < 5:
+            return
+        T_ab = obs.arm_base_world
+        rel = np.linalg.inv(T_ab)[:3, :3] @ (pw[:, band] - T_ab[:3, 3:4])
+        obj_x = (np.linalg.inv(T_ab) @ self.object_world)[0, 3]
+        keep = (np.abs(rel[1]) < 0.35) & (rel[0] > 0.05) & (rel[0] < obj_x)
+        if keep.sum() < 5:
+            return
+        face = float(np.percentile(rel[0, keep], 5))
+        point = T_ab[:3, 3] + T_ab[:3, 0] * face
+        if self._edge_world is None or self._edge_dist(obs, point) < self._edge_dist(obs, self._edge_world):
+            self._edge_world = point
+
+    @staticmethod
+    def _edge_dist(obs: StepObservation, point) -> float:
+        T = obs.arm_base_world
+        return float(np.dot(np.asarray(point) - T[:3, 3], T[:3, 0]))
+
+    def _edge_distance(self, obs: StepObservation) -> float | None:
+        """Distance [m] from the arm base to the table's face along the heading, if seen."""
+        if self._edge_world is None:
+            return None
+        return self._edge_dist(obs, self._edge_world)
 
     def _update_yaw(self, frame) -> None:
         """Principal horizontal axis of the back-projected mask points."""
@@ -418,13 +474,19 @@ class ClassicalGraspPolicy:
             dist = math.hypot(p[0], p[1])
             bearing = math.atan2(p[1], p[0])
             err = dist - cfg.standoff
+            edge = self._edge_distance(obs)
+            if edge is not None:
+                # never closer than the table's face allows (the front feet stand under the
+                # arm base: closer and they kick the table)
+                err = min(err, edge - cfg.edge_clearance)
             v = float(np.clip(cfg.k_v * err, -ACTION_SCALE[7], ACTION_SCALE[7]))
             if abs(bearing) > 0.4:
                 v = min(v, 0.05)
             omega = float(np.clip(cfg.k_omega * bearing, -ACTION_SCALE[8], ACTION_SCALE[8]))
-            if abs(err) < cfg.standoff_tolerance and abs(bearing) < cfg.heading_tolerance:
+            if (abs(err) < cfg.standoff_tolerance or err < 0) and abs(bearing) < cfg.heading_tolerance:
                 self.phase, self._counter = Phase.ALIGN, 0
-                self.log.append(f"{obs.step}: at standoff ({dist:.2f} m): align")
+                where = f", table face {edge:.2f} m" if edge is not None else ""
+                self.log.append(f"{obs.step}: at standoff ({dist:.2f} m{where}): align")
                 v = omega = 0.0
             # meanwhile bring the gripper to a ready pose, pointing down and ahead (saves the
             # ~25 steps the 0.06 rad/step rotation limit costs after stopping)
