@@ -366,6 +366,15 @@ class ClassicalGraspPolicy:
                 q = self._reach(T, self._plan[6])
                 if q is not None and _inside_limits(q, self.ik.arm, margin=0.08):
                     return obs.arm_base_world @ T
+        # No tilt of the grasp orientation reaches: carry the object in a pose near the arm's
+        # home (any orientation holds it; the joint-space path swings it there smoothly).
+        yaw = math.atan2(G[1, 0], G[0, 0])
+        for pitch in (0.9, 0.6, 0.3, 0.0):
+            for x in (0.33, 0.26, 0.20):
+                T = _pose((x, G[1, 3], z), (0.0, pitch, yaw if abs(yaw) < 1.0 else 0.0))
+                q = self._reach(T, self._plan[6])
+                if q is not None and _inside_limits(q, self.ik.arm, margin=0.08):
+                    return obs.arm_base_world @ T
         T = G.copy()
         T[2, 3] = z
         return obs.arm_base_world @ T
@@ -397,7 +406,7 @@ class ClassicalGraspPolicy:
         q_l = self._reach(T_ab_inv @ self._lift, q_start)
         if q_l is None:
             return path + [self._lift]
-        n = int(max(5, math.ceil(np.abs(q_l - q_start).max() / 0.05)))
+        n = int(max(5, math.ceil(np.abs(q_l - q_start).max() / 0.07)))
         return path + [T_ab @ self.ik.arm.fk(q_start + (q_l - q_start) * k / n) for k in range(1, n + 1)]
 
     # -- acting ----------------------------------------------------------------------------
