@@ -7,6 +7,7 @@ so a missing optional part (say, a package not built yet) is reported rather tha
 - ``sim``: ``sim.physics_step_ms`` (one 10 ms control tick = 5 × 2 ms substeps, robot standing
   under zero torque on flat ground), ``sim.camera_frame_ms`` (one 96×54 forward or wrist
   frame with mask and depth), ``sim.world_reset_ms`` (``World.reset`` of a new seed),
+  ``sim.world_reset_after_episode_ms`` (the same after the robot was simulated: it is reloaded),
   ``sim.world_build_ms`` (a new ``World``, robot loaded).
 - ``task``: ``bench.high_level_step_ms``, one 0.16 s high-level step of the benchmark task
   (16 WBC ticks + physics, two degraded views, the ``thm`` classical policy), median over the
@@ -56,6 +57,12 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
         seeds = iter(range(1, 10_000))
         out = {"sim.world_build_ms": build_ms}
         out["sim.world_reset_ms"] = _median_ms(lambda: world.reset(next(seeds)), max(5, repeats // 5))
+
+        def reset_after_episode():
+            world.step()  # a simulated robot is reloaded on reset (contact cache: see World)
+            world.reset(next(seeds))
+
+        out["sim.world_reset_after_episode_ms"] = _median_ms(reset_after_episode, max(5, repeats // 5))
         world.reset(0)
         out["sim.physics_step_ms"] = _median_ms(world.step, repeats)
         world.reset(0)
