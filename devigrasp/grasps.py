@@ -103,7 +103,7 @@ from devigrasp._pybullet import connect
 from devigrasp.paths import ASSETS_DIR, cache_dir
 from devigrasp.world import objects as O
 
-SAMPLER_VERSION = 1
+SAMPLER_VERSION = 2
 """Bump when the sampler's output changes for the same inputs (invalidates every cache)."""
 GRASPS_DIR = ASSETS_DIR / "grasps"
 """Shipped candidates of the library objects, one ``<name>.npz`` each."""
@@ -145,27 +145,35 @@ def _as_batch(T: np.ndarray, width) -> tuple[np.ndarray, np.ndarray, bool]:
     return Tb, w, single
 
 
-def stator_pose(T_grasp: np.ndarray, width) -> np.ndarray:
+def _pinch_batch(pinch_x, n: int) -> np.ndarray:
+    return np.broadcast_to(np.asarray(R.GRASP_X if pinch_x is None else pinch_x, dtype=float), (n,))
+
+
+def stator_pose(T_grasp: np.ndarray, width, pinch_x=None) -> np.ndarray:
     """Pose of the ``gripperStator`` frame that realises a grasp (same frame as ``T_grasp``).
 
-    ``T_grasp``: (4, 4) or (N, 4, 4) pinch-frame pose(s); ``width`` [m]: scalar or (N,).
-    Origin − GRASP_X·x − (FIXED_PAD_Z + width/2)·z, same axes.
+    ``T_grasp``: (4, 4) or (N, 4, 4) pinch-frame pose(s); ``width`` [m]: scalar or (N,);
+    ``pinch_x`` [m]: where along the jaws the pinch sits (scalar or (N,), default GRASP_X).
+    Origin − pinch_x·x − (FIXED_PAD_Z + width/2)·z, same axes.
     """
     Tb, w, single = _as_batch(T_grasp, width)
+    px = _pinch_batch(pinch_x, len(Tb))
     out = Tb.copy()
-    out[:, :3, 3] -= R.GRASP_X * Tb[:, :3, 0] + (R.FIXED_PAD_Z + w / 2)[:, None] * Tb[:, :3, 2]
+    out[:, :3, 3] -= px[:, None] * Tb[:, :3, 0] + (R.FIXED_PAD_Z + w / 2)[:, None] * Tb[:, :3, 2]
     return out[0] if single else out
 
 
-def grasp_point_pose(T_grasp: np.ndarray, width) -> np.ndarray:
+def grasp_point_pose(T_grasp: np.ndarray, width, pinch_x=None) -> np.ndarray:
     """Pose of the URDF's ``grasp_point`` frame (the controller's end effector) for a grasp.
 
     Same axes; origin shifted by −(width/2 − NOMINAL_GRASP_WIDTH/2)·z, since ``grasp_point``
-    sits where the jaws pinch a 40 mm object.
+    sits where the jaws pinch a 40 mm object at GRASP_X, and by −(pinch_x − GRASP_X)·x when
+    the pinch sits elsewhere along the jaws (``pinch_x``, scalar or (N,), default GRASP_X).
     """
     Tb, w, single = _as_batch(T_grasp, width)
+    px = _pinch_batch(pinch_x, len(Tb))
     out = Tb.copy()
-    out[:, :3, 3] -= ((w - NOMINAL_GRASP_WIDTH) / 2)[:, None] * Tb[:, :3, 2]
+    out[:, :3, 3] -= ((w - NOMINAL_GRASP_WIDTH) / 2)[:, None] * Tb[:, :3, 2] + (px - R.GRASP_X)[:, None] * Tb[:, :3, 0]
     return out[0] if single else out
 
 
@@ -200,6 +208,11 @@ class GraspSet:
     params: the sampler settings and cache key that produced the set (JSON-able).
     frame: name of the frame the poses are in.
     stats: per-stage candidate counts of the run that produced the set (JSON-able).
+    pinch_x: (N,) where along the jaws (``gripperStator`` x [m]) each pinch is planned to sit:
+        the execution profile's (``grasp_profiles.profile_for``) value the sampler checked the
+        gripper at; GRASP_X for files written before sampler version 2.
+    opening: (N,) ``jointGripper`` angle [rad] the check opened the gripper to (the profile's
+        ``open_angle``); ``gripper_opening_for_width`` for older files.
     """
 
     poses: np.ndarray
@@ -210,19 +223,31 @@ class GraspSet:
     params: Mapping[str, Any] = field(default_factory=dict)
     frame: str = "object"
     stats: Mapping[str, Any] = field(default_factory=dict)
+    pinch_x: np.ndarray | None = None
+    opening: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.poses)
+        if self.pinch_x is None:
+            object.__setattr__(self, "pinch_x", np.full(n, R.GRASP_X))
+        if self.opening is None:
+            object.__setattr__(self, "opening", np.array(
+                [R.RobotDescription.gripper_opening_for_width(float(w)) for w in np.asarray(self.widths).reshape(-1)]))
+        object.__setattr__(self, "pinch_x", np.asarray(self.pinch_x, dtype=float).reshape(-1))
+        object.__setattr__(self, "opening", np.asarray(self.opening, dtype=float).reshape(-1))
+        if self.pinch_x.shape != (n,) or self.opening.shape != (n,):
+            raise GraspError(f"inconsistent GraspSet shapes: pinch_x {self.pinch_x.shape}, opening {self.opening.shape}")
         if self.poses.shape != (n, 4, 4) or self.widths.shape != (n,) or self.scores.shape != (n,) \
                 or self.approach.shape != (n, 3):
             raise GraspError(f"inconsistent GraspSet shapes: poses {self.poses.shape}, widths {self.widths.shape}, "
                              f"scores {self.scores.shape}, approach {self.approach.shape}")
 
     @classmethod
-    def from_arrays(cls, poses, widths, scores, object_name: str, params=None, frame="object", stats=None):
+    def from_arrays(cls, poses, widths, scores, object_name: str, params=None, frame="object", stats=None,
+                    pinch_x=None, opening=None):
         poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
         return cls(poses, np.asarray(widths, dtype=float).reshape(-1), np.asarray(scores, dtype=float).reshape(-1),
-                   poses[:, :3, 0].copy(), object_name, dict(params or {}), frame, dict(stats or {}))
+                   poses[:, :3, 0].copy(), object_name, dict(params or {}), frame, dict(stats or {}), pinch_x, opening)
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -232,7 +257,7 @@ class GraspSet:
         if isinstance(index, (int, np.integer)):
             index = [int(index)]
         return GraspSet(self.poses[index], self.widths[index], self.scores[index], self.approach[index],
-                        self.object_name, self.params, self.frame, self.stats)
+                        self.object_name, self.params, self.frame, self.stats, self.pinch_x[index], self.opening[index])
 
     def transformed(self, T_frame_object: np.ndarray, frame: str = "world") -> "GraspSet":
         """The same grasps in another frame: poses ``T_frame_object @ T_object_grasp``.
@@ -245,29 +270,29 @@ class GraspSet:
             raise GraspError(f"T_frame_object must be 4×4, got shape {T.shape}")
         poses = T @ self.poses
         return GraspSet(poses, self.widths.copy(), self.scores.copy(), poses[:, :3, 0].copy(), self.object_name,
-                        self.params, frame, self.stats)
+                        self.params, frame, self.stats, self.pinch_x.copy(), self.opening.copy())
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) fixed-jaw and (N, 3) moving-jaw contact points, in ``frame``."""
         return grasp_contacts(self.poses, self.widths)
 
     def stator_poses(self) -> np.ndarray:
-        """(N, 4, 4) ``gripperStator`` poses realising the grasps (``stator_pose``)."""
-        return stator_pose(self.poses, self.widths)
+        """(N, 4, 4) ``gripperStator`` poses realising the grasps at their ``pinch_x``."""
+        return stator_pose(self.poses, self.widths, self.pinch_x)
 
     def grasp_point_poses(self) -> np.ndarray:
-        """(N, 4, 4) ``grasp_point`` (end-effector) poses realising the grasps."""
-        return grasp_point_pose(self.poses, self.widths)
+        """(N, 4, 4) ``grasp_point`` (end-effector) poses realising the grasps at their ``pinch_x``."""
+        return grasp_point_pose(self.poses, self.widths, self.pinch_x)
 
     def openings(self) -> np.ndarray:
-        """(N,) ``jointGripper`` angles [rad] to open to before closing on each grasp."""
-        return np.array([R.RobotDescription.gripper_opening_for_width(float(w)) for w in self.widths])
+        """(N,) ``jointGripper`` angles [rad] to open to before closing on each grasp (``opening``)."""
+        return self.opening.copy()
 
     def to_npz(self, path: os.PathLike) -> Path:
         """Write the set (byte-identical for identical content; atomic rename)."""
         meta = {"object_name": self.object_name, "params": self.params, "frame": self.frame, "stats": self.stats}
-        arrays = {"poses": self.poses, "widths": self.widths, "scores": self.scores,
-                  "meta": np.array(json.dumps(meta, sort_keys=True))}
+        arrays = {"poses": self.poses, "widths": self.widths, "scores": self.scores, "pinch_x": self.pinch_x,
+                  "opening": self.opening, "meta": np.array(json.dumps(meta, sort_keys=True))}
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=".npz", dir=path.parent)
@@ -291,8 +316,9 @@ class GraspSet:
         try:
             with np.load(Path(path), allow_pickle=False) as data:
                 meta = json.loads(str(np.asarray(data["meta"]).reshape(-1)[0]))
+                extra = {k: data[k] for k in ("pinch_x", "opening") if k in data.files}
                 return cls.from_arrays(data["poses"], data["widths"], data["scores"], meta["object_name"],
-                                       meta.get("params"), meta.get("frame", "object"), meta.get("stats"))
+                                       meta.get("params"), meta.get("frame", "object"), meta.get("stats"), **extra)
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
             raise GraspError(f"cannot read grasp file {path}: {exc}") from exc
 
@@ -665,6 +691,49 @@ def _check_queues(rays: _Rays, poses: np.ndarray, idx: np.ndarray, rng: np.rando
     return shuffled, ranked
 
 
+EDGE_MARGIN_M = 0.005
+"""[m] deeper than the top-edge rule's minimum a box pinch should sit to be in the first tier
+(lab, 50 mm cube: 15-22 mm below the top 2/8, 20-27 mm 7/8; the rule's minimum is 20 mm)."""
+
+
+def _profile_geometry(target: _Target, poses: np.ndarray, widths: np.ndarray, idx: np.ndarray):
+    """(pinch_x, opening, feasible, margin), each (N,), of candidates under their profile.
+
+    ``grasp_profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh) gives
+    the along-jaw pinch position the policy will use (``pinch_x_for``: boxes slide toward the
+    palm by the top-edge rule, low pinches toward the tips), its jaw opening (``open_angle``)
+    and whether the profile's rules (pinch depth, top edge, height) hold; ``margin`` [m]: how
+    much deeper than the top-edge rule needs a feasible edge-rule pinch sits (inf for the
+    other profiles). Only ``idx`` are
+    evaluated; the others keep GRASP_X, the width rule's opening and feasible = False.
+    """
+    from devigrasp import grasp_profiles as GP
+
+    n = len(poses)
+    pinch_x = np.full(n, R.GRASP_X)
+    opening = np.array([R.RobotDescription.gripper_opening_for_width(float(v)) for v in widths]) if n else np.zeros(0)
+    feasible = np.zeros(n, dtype=bool)
+    margin = np.full(n, np.inf)
+    if target.spec is not None:
+        category, size = target.spec, np.asarray(target.spec.size, dtype=float)
+    else:
+        lo, hi = target.mesh.bounds
+        category = "user"
+        size = np.array([2 * max(abs(lo[0]), abs(hi[0])), 2 * max(abs(lo[1]), abs(hi[1])), hi[2]])
+    profiles: dict[float, Any] = {}
+    for i in idx:
+        wi = float(widths[i])
+        if wi not in profiles:
+            profiles[wi] = GP.profile_for(category, wi)
+        prof = profiles[wi]
+        pinch_x[i], feasible[i] = prof.pinch_x_for(poses[i], wi, size)
+        opening[i] = prof.open_angle(wi)
+        if feasible[i] and prof.edge_rule:  # how much deeper than the top-edge rule needs
+            depth = GP.candidate_geometry(poses[i], size)[1]
+            margin[i] = GP.max_top_x(wi, prof.fixed_jaw_clearance) + depth - pinch_x[i]
+    return pinch_x, opening, feasible, margin
+
+
 def _select_diverse(poses: np.ndarray, scores: np.ndarray, n: int) -> np.ndarray:
     """Indices of ``n`` spread-out, well-scored grasps, in selection order (see module doc)."""
     if len(poses) <= n and len(poses) <= 1:
@@ -720,6 +789,19 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         z = axis[pair] * sign[:, None]
         e1, e2 = _perpendicular_basis(z) if len(z) else (z, z)
         x = np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2
+        # Plus, per pair and jaw assignment, the steepest downward approach about the contact
+        # axis (−ẑ projected off it): a flat object on the table (a marker 20 mm tall) is held
+        # only from within a few degrees of vertical, which 30° rotation steps rarely hit.
+        if len(z):
+            zz = axis * np.array([[1.0]])
+            down = np.array([0.0, 0.0, -1.0]) - zz[:, 2:3] * zz
+            norm = np.linalg.norm(down, axis=1)
+            snap = np.flatnonzero(norm > 0.05)  # axis within ~87° of vertical: no unique "down"
+            x_snap = np.repeat(down[snap] / norm[snap, None], 2, axis=0)
+            pair = np.concatenate([pair, np.repeat(snap, 2)])
+            sign = np.concatenate([sign, np.tile([1.0, -1.0], len(snap))])
+            z = axis[pair] * sign[:, None]
+            x = np.vstack([x, x_snap])  # −ẑ's projection is the same for both jaw assignments
         stats["candidates"] = len(x)
         up_ok = x[:, 2] <= p.max_approach_up + 1e-12
         stats["rejected_from_below"] = int((~up_ok).sum())
@@ -730,10 +812,12 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         poses[:, :3, 3] = ((p1 + p2) / 2)[pair]
         poses[:, 3, 3] = 1.0
         w = width[pair]
-        q_open = np.array([R.RobotDescription.gripper_opening_for_width(float(v)) for v in width])[pair] \
-            if m else np.zeros(0)
+        # The execution profile (grasp_profiles) of each candidate: where along the jaws the
+        # policy will put the pinch, how far it opens, and whether the profile's rules hold.
+        pinch_x, q_open, feasible, edge_margin = _profile_geometry(target, poses, w, idx)
+        stats["profile_feasible"] = int(feasible[idx].sum())
         # The checked pose: fixed pad backed off jaw_clearance along −z.
-        T_check = stator_pose(poses, w) if len(poses) else poses
+        T_check = stator_pose(poses, w, pinch_x) if len(poses) else poses
         if len(poses):
             T_check[:, :3, 3] -= p.jaw_clearance * z
         # Table clearance, exact on the gripper's hull vertices, vectorised.
@@ -742,7 +826,9 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
             chunk = idx[start:start + 1024]
             table_ok[chunk] = model.lowest(T_check[chunk], q_open[chunk]) >= p.table_clearance
         stats["rejected_table"] = int(len(idx) - table_ok[idx].sum())
-        queues = _check_queues(rays, poses, idx[table_ok[idx]], rng)
+        queues = [np.concatenate([q[feasible[q]], q[~feasible[q]]])  # profile-feasible first
+                  for q in _check_queues(rays, poses, idx[table_ok[idx]], rng)]
+        stats["profile_feasible_table_ok"] = int(feasible[idx[table_ok[idx]]].sum())
         # Collision checks: draw from whichever queue (random / edge-first) has succeeded more.
         pool = p.pool_factor * n
         valid, clear = [], []
@@ -777,6 +863,7 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         stats["checks_random"], stats["checks_edge_first"] = tries
         stats["collision_checks"] = checks
         stats["valid"] = len(valid)
+        stats["valid_profile_feasible"] = int(feasible[valid].sum()) if valid else 0
     finally:
         checker.close()
         rays.close()
@@ -795,7 +882,17 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         "clearance": np.clip(np.array(clear) / CLEARANCE_SCALE_M, 0, 1),
     }
     scores = sum(SCORE_WEIGHTS[k] * v for k, v in terms.items())
-    order = _select_diverse(poses[valid], scores, n)
+    # Tiers, each diverse within itself, filled in order until n: profile-feasible with
+    # EDGE_MARGIN_M to spare on the top-edge rule, feasible, the rest (the policy ranks a
+    # profile's infeasible candidates last anyway; it picks by score, so a set without the
+    # marginal ones when enough clear ones exist is what steers it).
+    tiers = [np.flatnonzero(feasible[valid] & (edge_margin[valid] >= EDGE_MARGIN_M)),
+             np.flatnonzero(feasible[valid] & (edge_margin[valid] < EDGE_MARGIN_M)),
+             np.flatnonzero(~feasible[valid])]
+    order = np.zeros(0, dtype=int)
+    for tier in tiers:
+        if len(order) < n and len(tier):
+            order = np.concatenate([order, tier[_select_diverse(poses[valid[tier]], scores[tier], n - len(order))]])
     chosen = valid[order]
     if len(chosen) < n:
         warnings.warn(f"{target.name}: only {len(chosen)} of {n} grasps found ({dict(stats)})", FewGraspsWarning,
@@ -805,7 +902,7 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         run["object_key"] = object_key(target.spec)
         run["key"] = cache_key(target.spec, seed, p)
     return GraspSet.from_arrays(poses[chosen], w[chosen], np.round(scores[order], 6), target.name, run,
-                                "object", dict(stats))
+                                "object", dict(stats), pinch_x[chosen], q_open[chosen])
 
 
 # -------------------------------------------------------------------------------------- cache

@@ -136,8 +136,8 @@ def test_gripper_clear_of_object_and_table_rechecked_with_full_robot(sampled, sh
             obj = pybullet.createMultiBody(0, col, basePosition=[0, 0, CYL[1] / 2], physicsClientId=c)
         plane = pybullet.createMultiBody(0, pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=c),
                                          physicsClientId=c)
-        for T, w, q in zip(gs.poses, gs.widths, gs.openings()):
-            S = G.stator_pose(T, w)
+        for T, w, q, px in zip(gs.poses, gs.widths, gs.openings(), gs.pinch_x):
+            S = G.stator_pose(T, w, px)  # at the pinch position the sampler checked
             S[:3, 3] -= p.jaw_clearance * T[:3, 2]  # the fixed pad just off its contact, as documented
             B = S @ np.linalg.inv(T_b_s)
             pybullet.resetBasePositionAndOrientation(rid, B[:3, 3].tolist(), G._quat(B[:3, :3]), physicsClientId=c)
@@ -260,3 +260,27 @@ def test_cli_writes_file_and_plot(tmp_path, capsys):
     assert (tmp_path / "ball_golf_043.npz").is_file() and (tmp_path / "ball_golf_043.png").stat().st_size > 5000
     out = capsys.readouterr().out
     assert "ball_golf_043" in out and "build time" not in out
+
+
+def test_pinch_x_moves_the_stator_and_grasp_point_along_the_approach():
+    T = G.pose_matrix([0.1, 0.2, 0.3], [0, 0, math.sin(0.4), math.cos(0.4)])
+    w, dx = 0.03, 0.01
+    np.testing.assert_allclose(G.stator_pose(T, w, R.GRASP_X), G.stator_pose(T, w))
+    np.testing.assert_allclose(G.stator_pose(T, w, R.GRASP_X + dx)[:3, 3], G.stator_pose(T, w)[:3, 3] - dx * T[:3, 0])
+    np.testing.assert_allclose(G.grasp_point_pose(T, w, R.GRASP_X + dx)[:3, 3],
+                               G.grasp_point_pose(T, w)[:3, 3] - dx * T[:3, 0])
+
+
+def test_shipped_sets_hold_the_profiles_feasible_grasps():
+    """Wide boxes get pinches deep enough for the top-edge rule; the marker lying on the table
+    gets candidates (checked at the profile's pinch_x); the stored pinch_x is the profile's."""
+    from devigrasp import grasp_profiles as GP
+
+    for name in ("box_tea_120", "box_cracker_180", "box_soap_095", "tool_marker_140"):
+        spec = O.resolve_object(name)
+        gs = G.GraspSet.from_npz(G.shipped_path(spec))
+        assert len(gs) > 0, name
+        rule = [GP.profile_for(spec, w).pinch_x_for(T, w, spec.size) for T, w in zip(gs.poses, gs.widths)]
+        np.testing.assert_allclose(gs.pinch_x, [px for px, _ in rule])
+        if spec.category == "box":
+            assert all(ok for _, ok in rule), f"{name}: a candidate breaks the box profile"
