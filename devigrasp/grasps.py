@@ -55,9 +55,17 @@ Sampler (``sample_grasps``, Dex-Net style)
    (``grasps_for(n=16)`` returns the first 16 of a 64-grasp file). Sort by ``scores`` if you
    want the best first.
 
-Round objects squeeze out of the jaws unless their centre sits near the tips, and flat objects
-wider than ~25 mm are pinched at the tips only (ROBOT-NOTES): the pinch point here is always
-``GRASP_X``; a controller may slide the grasp along x for such objects.
+**Execution profiles** (sampler version 2): each candidate is checked where the policy will
+execute it. ``grasp_profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh)
+gives its along-jaw pinch position (``pinch_x_for``: balls 0.142, boxes 0.145 or nearer the
+tips, others GRASP_X), its jaw opening (``open_angle``) and whether the profile's rules hold
+(box top-edge rule, minimum pinch depth below the top for bottles and tools). Steps 3-4 place
+the gripper at that ``pinch_x`` and opening; the check queues put profile-feasible candidates
+first, and the selection (step 6) fills the set tier by tier, each tier diverse in itself:
+feasible with ``EDGE_MARGIN_M`` to spare on the top-edge rule, feasible, the rest. Each pair
+also gets the steepest downward approach about its contact axis (a flat object lying on the
+table is held only from within a few degrees of vertical). ``GraspSet.pinch_x`` and
+``opening`` store the checked values (``stator_poses`` uses them).
 
 No feasible grasp: ``sample_grasps`` raises ``NoGraspFound`` (with the per-stage rejection
 counts); fewer than ``n``: it returns those found and warns (``FewGraspsWarning``). The cache
