@@ -116,6 +116,8 @@ class ClassicalConfig:
     blocked_steps: int = 6
     """GRASP: the goal has sat on the grasp this many steps but the EE is not there: a jaw is
     on the object (estimate off) -> retreat and re-plan."""
+    max_reach_steps: int = 40
+    """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
     ready_position: tuple = (0.30, 0.0, 0.22)
     """[m] arm-base frame: where the gripper waits while the base approaches."""
@@ -132,7 +134,7 @@ class ClassicalConfig:
     estimate would be charging on."""
     visible_height_fraction: float = 0.5
     visible_depth_fraction: float = 0.5
-    max_retries: int = 2
+    max_retries: int = 3
     w_quality: float = 0.3
     w_top: float = 0.4
     w_clear: float = 0.2
@@ -182,6 +184,8 @@ class ClassicalGraspPolicy:
         self._q_arm = self._q_home.copy()
         self._align_hist = []
         self._dwell = 0
+        self._phase_steps = 0
+        self._excluded: set = set()
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
@@ -310,6 +314,8 @@ class ClassicalGraspPolicy:
             Tz[:3, :3] = rpy_to_matrix(0.0, 0.0, dyaw)
             T_ab_obj = T_ab_inv @ T_obj @ Tz
             for i in (range(len(self.grasps.widths)) if only is None else [only[0]]):
+                if only is None and (i, dyaw) in self._excluded:
+                    continue  # this candidate already failed in this episode
                 width = float(self.grasps.widths[i])
                 # per-category execution geometry (grasp_profiles: pinch position along the
                 # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasplab
@@ -436,6 +442,18 @@ class ClassicalGraspPolicy:
         k = 1.0 if tight else 2.0
         return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * k and ang < self.cfg.rotation_tolerance * k
 
+    def _fail_candidate(self, obs: StepObservation, why: str) -> None:
+        """Give up the current candidate for this episode: retreat to its pre-grasp, re-plan."""
+        self._excluded.add((self._plan[4], self._plan[5]))
+        # back off from where the hand is now (the failed pre-grasp itself may be out of reach):
+        # 8 cm against the approach and 5 cm up
+        T = obs.arm_base_world @ obs.ee_pose_arm_base
+        T[:3, 3] -= 0.08 * T[:3, 0]
+        T[2, 3] += 0.05
+        self._retreat_target = T
+        self.phase, self._counter = Phase.RETREAT, 0
+        self.log.append(f"{obs.step}: {why}: retreat and re-plan")
+
     def _goal_dwell(self, obs: StepObservation, T_world_target: np.ndarray) -> int:
         """Steps the commanded goal has sat on ``T_world_target`` (the arm had time to get there)."""
         on = np.linalg.norm(obs.ee_goal[:3] - (np.linalg.inv(obs.arm_base_world) @ T_world_target)[:3, 3]) < 1e-3
@@ -521,6 +539,7 @@ class ClassicalGraspPolicy:
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
             self._align_hist = []
+            self._phase_steps = 0
             self.phase = Phase.PREGRASP
             self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm)")
 
@@ -538,6 +557,15 @@ class ClassicalGraspPolicy:
                     self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm: re-planned (candidate {plan[4]})")
 
         g_open = self._open_command()
+        if self.phase in (Phase.PREGRASP, Phase.GRASP):
+            self._phase_steps += 1
+            if self._phase_steps > cfg.max_reach_steps and self._retries < cfg.max_retries:
+                # the arm cannot get there (the pose is beyond what the whole body reaches in
+                # this stance): give the candidate up and re-plan
+                self._retries += 1
+                self._fail_candidate(obs, f"{self.phase.value} not reached in {cfg.max_reach_steps} steps")
+                return self._toward(obs, self._plan[2], g_open)
+
         if self.phase == Phase.PREGRASP:
             pre = self._plan[2]
             if self._reached(obs, pre):
@@ -552,8 +580,7 @@ class ClassicalGraspPolicy:
                 # blocked short of the grasp (a jaw landed on the object: the estimate is off)
                 if self._retries < cfg.max_retries:
                     self._retries += 1
-                    self.phase = Phase.RETREAT
-                    self.log.append(f"{obs.step}: blocked short of the grasp: retreat and re-plan")
+                    self._fail_candidate(obs, "blocked short of the grasp")
                 else:
                     self.phase, self._counter = Phase.CLOSE, 0
             return self._toward(obs, target, g_open)
@@ -573,15 +600,15 @@ class ClassicalGraspPolicy:
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
                     self._retries += 1
-                    self.phase = Phase.RETREAT
-                    self.log.append(f"{obs.step}: closed on nothing: retreat and re-plan")
+                    self._fail_candidate(obs, "closed on nothing")
             return self._toward(obs, self._plan[1], -1.0)
 
         if self.phase == Phase.RETREAT:
-            pre = self._plan[2]
-            if self._reached(obs, pre):
+            self._counter += 1
+            back = self._retreat_target
+            if self._reached(obs, back) or self._counter > 12:
                 self.phase, self._counter = Phase.ALIGN, 2
-            return self._toward(obs, pre, g_open)
+            return self._toward(obs, back, g_open)
 
         # LIFT (along the joint-space path) and HOLD
         if self.phase == Phase.LIFT:
