@@ -14,11 +14,12 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
 - the object rests on the top at x ± 0.15, y ± 0.1 from its centre, yaw U[-π, π];
 - the robot starts at x = 0, y ± 0.2 m, yaw ± 0.16 rad, in the stand pose with the arm home.
 
-``reset`` rebuilds only what changed: the robot is re-posed, and reloaded (~0.1 s) only
-once it has been simulated, because PyBullet's contact cache would otherwise warm-start the
-new episode with the last one's impulses (the same seed must give the same episode bit for
-bit); the terrain is rebuilt only for ``rough`` (new heights per seed) or a new config; the
-table and object are replaced.
+``reset`` rebuilds only what changed while nothing has been simulated: the robot is re-posed,
+the terrain rebuilt only for ``rough`` (new heights per seed) or a new config, table and
+object replaced. Once the world has been stepped, ``reset`` rebuilds the simulation from
+scratch (~0.15 s): PyBullet's contact cache and its body-id order would otherwise carry the
+last episode into the next, and the same seed must give the same episode bit for bit
+whatever ran before in the process (the bench's workers run different sequences).
 """
 
 from __future__ import annotations
@@ -116,22 +117,29 @@ class World:
         if self.client < 0:
             raise WorldError("could not connect to PyBullet (a GUI needs a display)")
         self._gui = gui
+        self._handles = _Handles()
+        self._build()
+        self.actuated = [self.joint_index(n) for n in self.robot.actuated_joints]
+        self.layout: EpisodeLayout | None = None
+        self.time = 0.0
+
+    def _build(self) -> None:
+        """A fresh simulation: physics settings, ground plane, robot (terrain, table and object
+        follow in ``reset``). Body ids restart at 0, so every episode built this way meets an
+        identical engine state."""
         c = self.client
+        pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.control_dt, numSubSteps=self.config.substeps,
-            numSolverIterations=self.config.solver_iterations, physicsClientId=c,
+            numSolverIterations=self.config.solver_iterations, deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         self.plane_id = self._make_plane()
-        self._handles = _Handles()
         self.robot_id = self._load_robot()
-        self.actuated = [self.joint_index(n) for n in self.robot.actuated_joints]
         self.terrain: Terrain | None = None
         self.table_id: int | None = None
         self.object = None  # objects.LoadedObject
-        self.layout: EpisodeLayout | None = None
-        self.time = 0.0
-        self._object_spec = None
 
     def _load_robot(self) -> int:
         """Load the prepared B1 + Z1 for torque control (default motors off, no joint damping)."""
@@ -190,6 +198,13 @@ class World:
         ss = np.random.SeedSequence(int(seed))
         terrain_rng, layout_rng = (np.random.default_rng(s) for s in ss.spawn(2))
         c = self.client
+        # Once simulated, the engine carries the episode on: PyBullet's contact cache
+        # warm-starts the next one with this one's impulses, and bodies re-created in another
+        # order get other ids (Bullet orders its solver by them). Rebuild from scratch
+        # (~0.15 s) so that the same seed gives the same episode bit for bit, whatever ran
+        # before in this process.
+        if self._stepped:
+            self._build()
 
         if self.terrain is None or cfg.terrain.kind == "rough" or self.terrain.config != cfg.terrain:
             if self.terrain is not None:
@@ -230,12 +245,7 @@ class World:
         self.object = load_object(c, spec, (ox, oy, top_z), oyaw)
         self._object_spec = spec
 
-        # Robot. Once it has been simulated, PyBullet's contact cache (warm-started impulses)
-        # would carry the last episode into this one: reload it (~0.1 s) so that the same seed
-        # gives the same episode bit for bit, whatever ran before.
-        if self._stepped:
-            pb.removeBody(self.robot_id, physicsClientId=c)
-            self.robot_id = self._load_robot()
+        # Robot
         ry = float(layout_rng.uniform(-cfg.start_lateral, cfg.start_lateral))
         ryaw = float(layout_rng.uniform(-cfg.start_yaw, cfg.start_yaw))
         rz = self._standing_height(0.0, ry, ryaw) + cfg.start_clearance
