@@ -37,7 +37,8 @@ SUITES = {
 }
 
 
-def _median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls [ms]."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -56,18 +57,18 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
         world.reset(0)
         seeds = iter(range(1, 10_000))
         out = {"sim.world_build_ms": build_ms}
-        out["sim.world_reset_ms"] = _median_ms(lambda: world.reset(next(seeds)), max(5, repeats // 5))
+        out["sim.world_reset_ms"] = median_ms(lambda: world.reset(next(seeds)), max(5, repeats // 5))
 
         def reset_after_episode():
             world.step()  # a simulated robot is reloaded on reset (contact cache: see World)
             world.reset(next(seeds))
 
-        out["sim.world_reset_after_episode_ms"] = _median_ms(reset_after_episode, max(5, repeats // 5))
+        out["sim.world_reset_after_episode_ms"] = median_ms(reset_after_episode, max(5, repeats // 5))
         world.reset(0)
-        out["sim.physics_step_ms"] = _median_ms(world.step, repeats)
+        out["sim.physics_step_ms"] = median_ms(world.step, repeats)
         world.reset(0)
-        out["sim.camera_frame_ms"] = _median_ms(lambda: world.render_view("forward"), repeats)
-        out["sim.wrist_frame_ms"] = _median_ms(lambda: world.render_view("wrist"), repeats)
+        out["sim.camera_frame_ms"] = median_ms(lambda: world.render_view("forward"), repeats)
+        out["sim.wrist_frame_ms"] = median_ms(lambda: world.render_view("wrist"), repeats)
         return out
     finally:
         world.close()

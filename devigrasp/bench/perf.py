@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..perf import median_ms
+
 from .spec import EpisodeResult, EpisodeSpec
 
 BUSY_WORK_ENV = "DEVIGRASP_BUSY_WORK"
@@ -68,15 +70,6 @@ def synthetic_records(n: int = 1000, seed: int = 0) -> list[dict]:
     return out
 
 
-def _median_ms(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
-
-
 def run_benchmarks(repeats: int = 50) -> dict[str, float]:
     from .metrics import cell_errors, summarize  # noqa: PLC0415
     from .report import render_table, write_report  # noqa: PLC0415
@@ -90,16 +83,16 @@ def run_benchmarks(repeats: int = 50) -> dict[str, float]:
         with ResultStore(tmp / "append") as store:
             it = iter(records * (1 + 10 * repeats // len(records)))
             counter = iter(range(10**9))
-            out["bench.store_append_us"] = 1e3 * _median_ms(
+            out["bench.store_append_us"] = 1e3 * median_ms(
                 lambda: store.append({**next(it), "key": str(next(counter))}), 10 * repeats)
-        out["bench.summary_ms"] = _median_ms(lambda: render_table(summarize(records), cell_errors(records)),
+        out["bench.summary_ms"] = median_ms(lambda: render_table(summarize(records), cell_errors(records)),
                                              max(3, repeats // 5))
         (tmp / "report").mkdir()
         (tmp / "report" / EPISODES_FILE).write_text("".join(json.dumps(r) + "\n" for r in records))
-        out["bench.report_ms"] = _median_ms(lambda: write_report(tmp / "report", quiet=True), 3)
+        out["bench.report_ms"] = median_ms(lambda: write_report(tmp / "report", quiet=True), 3)
         cfg = BenchConfig(policies="raw", levels="easy", episodes=4, episode_fn=f"{__name__}:instant_episode")
         tasks = plan_episodes(cfg)
-        out["bench.pool_overhead_ms"] = _median_ms(lambda: run_specs(tasks, cfg.episode_fn, workers=2), 3)
+        out["bench.pool_overhead_ms"] = median_ms(lambda: run_specs(tasks, cfg.episode_fn, workers=2), 3)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out

@@ -25,7 +25,6 @@ whatever ran before in the process (the bench's workers run different sequences)
 from __future__ import annotations
 
 import math
-import time as _time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -358,12 +357,3 @@ class World:
         except Exception:
             pass
 
-
-def timed(fn, *args, repeats: int = 20, **kwargs) -> float:
-    """Median wall time of ``fn(*args)`` in milliseconds."""
-    times = []
-    for _ in range(repeats):
-        t0 = _time.perf_counter()
-        fn(*args, **kwargs)
-        times.append((_time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
