@@ -94,14 +94,6 @@ class ClassicalConfig:
     """[rad]"""
     k_v: float = 1.2
     k_omega: float = 1.5
-    fixed_jaw_clearance: float = 0.008
-    """[m] the fixed jaw is placed this far off the object's surface (only the upper jaw moves:
-    it pushes the object onto the fixed jaw as it closes); a pad laid exactly on the surface
-    lands on the object's top at the first centimetre of estimate error."""
-    wide_object: float = 0.025
-    """[m] objects wider than this are pinched at the tips (``wide_tip_shift``)."""
-    wide_tip_shift: float = 0.010
-    """[m] gripper drawn back along the approach so the pinch sits 10 mm nearer the tips."""
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
     position_tolerance: float = 0.008
@@ -177,11 +169,8 @@ class ClassicalGraspPolicy:
         self._plan = None
         self._plan_origin = None
         self._yaw = 0.0
-        self._yaw_seen = False
         self._counter = 0
-        self._lost = 0
         self._retries = 0
-        self._q_arm = self._q_home.copy()
         self._align_hist = []
         self._dwell = 0
         self._phase_steps = 0
@@ -294,7 +283,6 @@ class ClassicalGraspPolicy:
         axis = vec[:, 1]
         # the object's x axis is its long footprint axis in the library (size[0] >= size[1])
         self._yaw = math.atan2(axis[1], axis[0])
-        self._yaw_seen = True
 
     # -- planning --------------------------------------------------------------------------
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
@@ -332,7 +320,7 @@ class ClassicalGraspPolicy:
                 score += prof.tilt_weight * prof.tilt_score(-approach[2]) - (0.0 if feasible else 1.0)
                 if best is not None and score <= best[0]:
                     continue
-                q = self._reach(T_gp, self._q_arm)
+                q = self._reach(T_gp, self._q_home)
                 if q is None:
                     continue
                 pre = T_gp.copy()
@@ -485,12 +473,10 @@ class ClassicalGraspPolicy:
                 self._resume = self.phase
                 self.phase = Phase.WAIT
                 self.log.append(f"{obs.step}: target lost in {self._resume.value}: stop and wait")
-            self._lost += 1
             g = self._open_command() if self._resume in (Phase.PREGRASP, Phase.GRASP) else 0.5
             return normalize_action(np.array([0, 0, 0, 0, 0, 0, g, 0.0, 0.0]))
         if self.phase == Phase.WAIT:
             self.phase = self._resume
-            self._lost = 0
             self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
         if T_obj is not None and not holding_phase:
             self.object_world = T_obj
