@@ -26,7 +26,7 @@ two yaws 180° apart are both scored.
 **Candidate score** (the classical counterpart of the paper's state-conditioned grasp
 attention), for each candidate transformed into the arm-base frame by the current base pose::
 
-    score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness)
+    score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness + profile)
 
 - ``reach`` ∈ {0, 1}: DLS IK (``controllers.DLSArmIK``, λ = 0.05) reaches both the grasp and
   the pre-grasp pose within 1 cm / 0.1 rad inside the joint limits, from the current arm
@@ -37,7 +37,16 @@ attention), for each candidate transformed into the arm-base frame by the curren
 - ``top`` = −approach·z: 1 for a vertical top-down approach, 0 for a horizontal one;
 - ``clearance``: height of the pinch point above the table top, saturating at 3 cm
   (robust to estimate error in z);
-- ``nearness`` = exp(−‖p_grasp − p_ee‖ / 0.3): shorter arm motions.
+- ``nearness`` = exp(−‖p_grasp − p_ee‖ / 0.3): shorter arm motions;
+- plus the object's execution profile (``devigrasp.grasp_profiles``): ``tilt_weight ·
+  tilt_score(−approach·z)`` and −1 for a candidate that breaks the profile's geometry (a box
+  pinched too shallow for the closing jaw's tip, a cap pinched too near its top), so such
+  candidates are tried last. The pinch point, fixed-jaw clearance and opening come from the
+  profile too.
+
+A candidate that fails in the episode (pre-grasp or grasp not reached in
+``max_reach_steps``, the jaw blocked on the object, closed on nothing) is excluded from the
+re-plans that follow.
 """
 
 from __future__ import annotations
