@@ -134,6 +134,8 @@ class ClassicalConfig:
     (1.3 s): short holds are what THM and the filters are for; acting longer on a stale
     estimate would be charging on."""
     visible_height_fraction: float = 0.5
+    """Fallback only (no support surface seen yet): base z = estimate z − this · height."""
+    support_window: int = 20
     visible_depth_fraction: float = 0.5
     max_retries: int = 3
     w_quality: float = 0.3
@@ -181,6 +183,7 @@ class ClassicalGraspPolicy:
         self._counter = 0
         self._retries = 0
         self._align_hist = []
+        self._support: list = []
         self._dwell = 0
         self._phase_steps = 0
         self._excluded: set = set()
@@ -203,6 +206,7 @@ class ClassicalGraspPolicy:
             if o is not None and o.valid and o.point is not None:
                 o = o.with_point(obs.jitter(o.point, name))
                 self._update_yaw(frame)
+                self._update_support(frame)
             observations.append(o)
         est = self.estimator.update(observations, obs.time)
         self.last_estimate = est
@@ -215,7 +219,11 @@ class ClassicalGraspPolicy:
         half = 0.5 * min(self.size[0], self.size[1])
         origin = p.copy()
         origin[:2] += self.cfg.visible_depth_fraction * half * ray[:2]
-        origin[2] -= self.cfg.visible_height_fraction * self.size[2]
+        if self._support:
+            # the object rests on the table: its base is the table top seen around it
+            origin[2] = float(np.median(self._support[-self.cfg.support_window:]))
+        else:
+            origin[2] -= self.cfg.visible_height_fraction * self.size[2]
         T = np.eye(4)
         T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
         T[:3, 3] = origin
@@ -268,6 +276,41 @@ class ClassicalGraspPolicy:
         if self._edge_world is None:
             return None
         return self._edge_dist(obs, self._edge_world)
+
+    def _update_support(self, frame) -> None:
+        """Height of the surface the object stands on, from the depth just around its mask.
+
+        The ring of pixels 1–3 px outside the target mask that lie lower than the target's
+        own points is, seen from above, the table top next to the object (degradations touch
+        only the target's pixels). Its median world z is kept per step; the object's base is
+        the median over the last ``support_window`` steps. The visible-surface point of the
+        estimators is biased up by however much of the object's top a view sees: 1.5 cm on a
+        5 cm cube at no degradation.
+        """
+        import cv2
+
+        mask = frame.mask.astype(np.uint8)
+        if mask.sum() < 6:
+            return
+        ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)).astype(bool) & ~frame.mask
+        d = frame.depth
+        ring &= (d > 0.05) & (d < 3.0)
+        v, u = np.nonzero(ring)
+        if u.size < 6:
+            return
+        z = d[v, u].astype(float)
+        K, T = frame.K, frame.T_world_camera
+        pts = T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]) + T[:3, 3:4]
+        mv, mu = np.nonzero(frame.mask & (d > 0.05))
+        if mu.size < 3:
+            return
+        zt = d[mv, mu].astype(float)
+        tp = T[:3, :3] @ np.stack([(mu - K[0, 2]) / K[0, 0] * zt, (mv - K[1, 2]) / K[1, 1] * zt, zt]) + T[:3, 3:4]
+        low = pts[2][pts[2] < np.percentile(tp[2], 50)]
+        # the table top, not the floor seen past the table's edge: within 0.3 m below the target
+        low = low[low > np.percentile(tp[2], 50) - 0.3]
+        if low.size >= 4:
+            self._support.append(float(np.percentile(low, 75)))
 
     def _update_yaw(self, frame) -> None:
         """Principal horizontal axis of the back-projected mask points."""
