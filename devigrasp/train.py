@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from learning.ppo_config import PPOConfig
+
 KINDS = ("teacher", "student")
 
 
@@ -64,22 +66,12 @@ class DaggerSection:
 
 
 @dataclass(frozen=True)
-class PPOSection:
+class PPOSection(PPOConfig):
+    """The ``ppo`` section of a config: ``learning.ppo_config.PPOConfig``'s hyper-parameters
+    plus how long to fine-tune and the actor's initial log-std."""
+
     iterations: int = 0
     steps_per_worker: int = 128
-    learning_rate: float = 1e-4
-    epochs: int = 4
-    minibatches: int = 4
-    clip: float = 0.2
-    value_clip: float = 0.2
-    value_coef: float = 1.0
-    entropy_coef: float = 0.0
-    gamma: float = 0.99
-    lam: float = 0.95
-    max_grad_norm: float = 1.0
-    bc_coef: float = 0.5
-    bc_decay: float = 0.97
-    critic_warmup: int = 2
     init_log_std: float = -1.6
 
 
@@ -659,10 +651,10 @@ class Trainer:
     def run_ppo(self) -> dict:
         import torch
 
-        from learning.ppo import PPO, PPOConfig, gae
+        from learning.ppo import PPO, gae
 
         cfg, p = self.cfg, self.cfg.ppo
-        pc = PPOConfig(**{k: getattr(p, k) for k in PPOConfig.__dataclass_fields__})
+        pc = PPOConfig(**{k: getattr(p, k) for k in PPOConfig.__dataclass_fields__})  # drop train-only fields
         self.ppo = PPO(self.net, pc, torch.Generator().manual_seed(cfg.seed))
         self.ppo.updates = self.state["ppo_updates"]
         self.ppo.bc_coef = self.state["bc_coef"]

@@ -14,10 +14,10 @@ return is bootstrapped with ``γ·V`` of the last observation (``timeout_values`
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import torch
+
+from .ppo_config import PPOConfig  # noqa: F401  (re-exported: learning.ppo.PPOConfig)
 
 
 def gae(rewards, values, dones, last_values, gamma: float = 0.99, lam: float = 0.95,
@@ -70,29 +70,6 @@ def ppo_loss(logp, old_logp, advantages, values, old_values, returns, entropy=No
     kl = ((ratio - 1) - (logp - old_logp)).mean()  # k3 estimator of KL(old || new)
     return {"loss": loss, "surrogate": surrogate, "value": value_loss, "entropy": ent, "approx_kl": kl,
             "clip_fraction": ((ratio - 1).abs() > clip).float().mean()}
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    learning_rate: float = 1e-4
-    epochs: int = 4
-    minibatches: int = 4
-    clip: float = 0.2
-    value_clip: float = 0.2
-    value_coef: float = 1.0
-    entropy_coef: float = 0.0
-    gamma: float = 0.99
-    lam: float = 0.95
-    max_grad_norm: float = 1.0
-    bc_coef: float = 0.5
-    """Weight of the MSE toward the expert's label on the rollout states (0: pure PPO)."""
-    bc_decay: float = 0.97
-    """``bc_coef`` is multiplied by this after every update."""
-    critic_warmup: int = 2
-    """Updates at the start that train the critic only (the BC actor has no critic yet)."""
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class PPO:
