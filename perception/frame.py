@@ -72,19 +72,25 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return T
 
 
-def _check_K(K) -> np.ndarray:
-    if not isinstance(K, np.ndarray):
+def _real_matrix(name: str, value, shape: tuple[int, int]) -> np.ndarray:
+    """``value`` as a finite real float64 array of ``shape``, or the matching error."""
+    if not isinstance(value, np.ndarray):
         try:
-            K = np.asarray(K, dtype=np.float64)
+            value = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise InvalidTypeError(f"K must be a 3x3 numeric array, got {K!r}") from exc
-    if K.shape != (3, 3):
-        raise InvalidInputError(f"K must have shape (3, 3), got {K.shape}")
-    if not np.issubdtype(K.dtype, np.number) or np.issubdtype(K.dtype, np.complexfloating):
-        raise InvalidTypeError(f"K must be real, got dtype {K.dtype}")
-    K = K.astype(np.float64, copy=False)
-    if not np.isfinite(K).all():
-        raise InvalidInputError(f"K must be finite, got {K.tolist()}")
+            raise InvalidTypeError(f"{name} must be a {shape[0]}x{shape[1]} numeric array, got {value!r}") from exc
+    if value.shape != shape:
+        raise InvalidInputError(f"{name} must have shape {shape}, got {value.shape}")
+    if not np.issubdtype(value.dtype, np.number) or np.issubdtype(value.dtype, np.complexfloating):
+        raise InvalidTypeError(f"{name} must be real, got dtype {value.dtype}")
+    value = value.astype(np.float64, copy=False)
+    if not np.isfinite(value).all():
+        raise InvalidInputError(f"{name} must be finite, got {value.tolist()}")
+    return value
+
+
+def _check_K(K) -> np.ndarray:
+    K = _real_matrix("K", K, (3, 3))
     if not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
         raise InvalidInputError(
             f"K must be an upper-triangular pinhole matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}"
@@ -93,18 +99,7 @@ def _check_K(K) -> np.ndarray:
 
 
 def _check_T(T) -> np.ndarray:
-    if not isinstance(T, np.ndarray):
-        try:
-            T = np.asarray(T, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise InvalidTypeError(f"T_world_camera must be a 4x4 numeric array, got {T!r}") from exc
-    if T.shape != (4, 4):
-        raise InvalidInputError(f"T_world_camera must have shape (4, 4), got {T.shape}")
-    if not np.issubdtype(T.dtype, np.number) or np.issubdtype(T.dtype, np.complexfloating):
-        raise InvalidTypeError(f"T_world_camera must be real, got dtype {T.dtype}")
-    T = T.astype(np.float64, copy=False)
-    if not np.isfinite(T).all():
-        raise InvalidInputError("T_world_camera must be finite")
+    T = _real_matrix("T_world_camera", T, (4, 4))
     R = T[:3, :3]
     if T[3, 0] != 0 or T[3, 1] != 0 or T[3, 2] != 0 or T[3, 3] != 1 or np.abs(R.T @ R - np.eye(3)).max() > 1e-5:
         raise InvalidInputError(
