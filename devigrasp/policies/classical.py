@@ -120,6 +120,9 @@ class ClassicalConfig:
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
+    grasp_speed: float = 0.012
+    """[m/step] the final advance along the approach axis: at the command's 2 cm/step the
+    whole-body tracking swung the jaws 1.5 cm sideways on the way down (bowl rims missed)."""
     ready_position: tuple = (0.30, 0.0, 0.22)
     """[m] arm-base frame: where the gripper waits while the base approaches."""
     ready_rpy: tuple = (0.0, 1.2, 0.0)
@@ -456,13 +459,18 @@ class ClassicalGraspPolicy:
         return path + [T_ab @ self.ik.arm.fk(q_start + (q_l - q_start) * k / n) for k in range(1, n + 1)]
 
     # -- acting ----------------------------------------------------------------------------
-    def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0):
+    def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0,
+                max_step: float | None = None):
         """Action moving the accumulated goal toward a world pose (seen from the current base,
-        so that base drift after planning is compensated)."""
+        so that base drift after planning is compensated); ``max_step`` [m] caps the goal's
+        travel per step (the command's own limit otherwise)."""
         T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
         u = np.zeros(9)
         goal = obs.ee_goal
-        u[:3] = np.clip(T_target[:3, 3] - goal[:3], -ACTION_SCALE[:3], ACTION_SCALE[:3])
+        dp = T_target[:3, 3] - goal[:3]
+        if max_step is not None and np.linalg.norm(dp) > max_step:
+            dp *= max_step / np.linalg.norm(dp)
+        u[:3] = np.clip(dp, -ACTION_SCALE[:3], ACTION_SCALE[:3])
         rpy_t = _closest_rpy(matrix_to_rpy(T_target[:3, :3]), goal[3:])
         d = (rpy_t - goal[3:] + math.pi) % (2 * math.pi) - math.pi
         u[3:6] = np.clip(d, -ACTION_SCALE[3:6], ACTION_SCALE[3:6])
@@ -621,7 +629,7 @@ class ClassicalGraspPolicy:
                     self._fail_candidate(obs, "blocked short of the grasp")
                 else:
                     self.phase, self._counter = Phase.CLOSE, 0
-            return self._toward(obs, target, g_open)
+            return self._toward(obs, target, g_open, max_step=cfg.grasp_speed)
 
         if self.phase == Phase.CLOSE:
             self._counter += 1
