@@ -111,7 +111,7 @@ from devigrasp._pybullet import connect
 from devigrasp.paths import ASSETS_DIR, cache_dir
 from devigrasp.world import objects as O
 
-SAMPLER_VERSION = 2
+SAMPLER_VERSION = 3
 """Bump when the sampler's output changes for the same inputs (invalidates every cache)."""
 GRASPS_DIR = ASSETS_DIR / "grasps"
 """Shipped candidates of the library objects, one ``<name>.npz`` each."""
@@ -801,8 +801,8 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         # axis (−ẑ projected off it): a flat object on the table (a marker 20 mm tall) is held
         # only from within a few degrees of vertical, which 30° rotation steps rarely hit.
         if len(z):
-            zz = axis * np.array([[1.0]])
-            down = np.array([0.0, 0.0, -1.0]) - zz[:, 2:3] * zz
+            # −ẑ − (−ẑ·a) a = −ẑ + a_z a (perpendicular to the axis a)
+            down = np.array([0.0, 0.0, -1.0]) + axis[:, 2:3] * axis
             norm = np.linalg.norm(down, axis=1)
             snap = np.flatnonzero(norm > 0.05)  # axis within ~87° of vertical: no unique "down"
             x_snap = np.repeat(down[snap] / norm[snap, None], 2, axis=0)

@@ -205,6 +205,9 @@ def test_shipped_library_files_load_and_match_recipes(monkeypatch):
         if len(gs):
             assert len(G.grasps_for(spec, n=8)) == min(8, len(gs))
             assert (gs.approach[:, 2] <= 1e-9).all()
+            R3 = gs.poses[:, :3, :3]
+            err = np.abs(np.einsum("nji,njk->nik", R3, R3) - np.eye(3)).max(axis=(1, 2))
+            assert err.max() < 1e-6, f"{spec.name}: {int((err >= 1e-6).sum())} candidates are not rotations"
     assert all(counts.get(cat, 0) > 0 for cat in O.CATEGORIES), counts
 
 
@@ -284,3 +287,16 @@ def test_shipped_sets_hold_the_profiles_feasible_grasps():
         np.testing.assert_allclose(gs.pinch_x, [px for px, _ in rule])
         if spec.category == "box":
             assert all(ok for _, ok in rule), f"{name}: a candidate breaks the box profile"
+
+
+def test_tilted_contact_axes_give_proper_rotations():
+    """A sphere's antipodal axes point every way: the steepest-downward approach added per pair
+    must stay perpendicular to a tilted axis (it once did not: 8 % of the library's candidates,
+    on balls, bowls and mugs, were sheared matrices the arm could never reach)."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    m.apply_translation([0, 0, 0.03])
+    gs = G.sample_grasps(m, n=24, seed=0, **FAST)
+    R3 = gs.poses[:, :3, :3]
+    assert (np.abs(gs.poses[:, 2, 2]) > 0.2).any(), "no tilted contact axis was sampled"
+    np.testing.assert_allclose(np.einsum("nji,njk->nik", R3, R3), np.broadcast_to(np.eye(3), R3.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(R3), 1.0, atol=1e-9)
