@@ -26,9 +26,11 @@ two yaws 180° apart are both scored.
 **Candidate score** (the classical counterpart of the paper's state-conditioned grasp
 attention), for each candidate transformed into the arm-base frame by the current base pose::
 
-    score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness + profile)
+    score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness
+                     + w_turn·turn + profile)
 
-- ``reach`` ∈ {0, 1}: DLS IK (``controllers.DLSArmIK``, λ = 0.05) reaches both the grasp and
+- ``reach`` ∈ {0, 1}: an approach axis tilted at most ``max_back_tilt`` back toward the robot,
+  and DLS IK (``controllers.DLSArmIK``, λ = 0.05) reaches both the grasp and
   the pre-grasp pose within 1 cm / 0.1 rad inside the joint limits, from the current arm
   configuration (ROBOT-NOTES: top-down and tilted approaches reach, side approaches mostly
   do not; the base pose is the lever: ``approach`` sets it so the target sits ``standoff``
@@ -38,6 +40,8 @@ attention), for each candidate transformed into the arm-base frame by the curren
 - ``clearance``: height of the pinch point above the table top, saturating at 3 cm
   (robust to estimate error in z);
 - ``nearness`` = exp(−‖p_grasp − p_ee‖ / 0.3): shorter arm motions;
+- ``turn`` = exp(−θ / 1 rad), θ the largest roll/pitch/yaw change from the commanded
+  orientation to the candidate's: the goal turns at most 0.06 rad per step and angle;
 - plus the object's execution profile (``devigrasp.grasp_profiles``): ``tilt_weight ·
   tilt_score(−approach·z)`` and −1 for a candidate that breaks the profile's geometry (a box
   pinched too shallow for the closing jaw's tip, a cap pinched too near its top), so such
@@ -105,6 +109,9 @@ class ClassicalConfig:
     k_omega: float = 1.5
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
+    pregrasp_offset_min: float = 0.065
+    """[m] the back-off used when ``pregrasp_offset`` is out of reach (the open jaws' tips
+    still clear a ball's top by ~3 cm)."""
     position_tolerance: float = 0.008
     """[m] the arm has reached a waypoint when the measured EE is this close."""
     rotation_tolerance: float = 0.12
@@ -141,10 +148,16 @@ class ClassicalConfig:
     support_window: int = 20
     visible_depth_fraction: float = 0.5
     max_retries: int = 3
+    max_back_tilt: float = 0.17
+    """Largest component of the approach axis pointing back at the robot (sin 10°)."""
     w_quality: float = 0.3
     w_top: float = 0.4
     w_clear: float = 0.2
     w_near: float = 0.1
+    w_turn: float = 0.3
+    """The hand turns at most 0.06 rad per step: a candidate rolled 180° about its approach
+    axis (the one-moving-jaw gripper's fixed jaw on the other side) costs 52 steps of turning,
+    more than ``max_reach_steps`` (seen on balls, whose candidates come at every roll)."""
 
 
 class ClassicalGraspPolicy:
@@ -190,6 +203,7 @@ class ClassicalGraspPolicy:
         self._dwell = 0
         self._phase_steps = 0
         self._excluded: set = set()
+        self._unreachable = 0
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
@@ -348,6 +362,7 @@ class ClassicalGraspPolicy:
         self._profile_category = obs.object_category
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         ee = obs.ee_pose_arm_base[:3, 3]
+        goal_rpy = np.asarray(obs.ee_goal[3:], float)
         best = None
         yaws = [0.0, math.pi] if self.estimator is not None else [0.0]
         if only is not None:
@@ -366,21 +381,32 @@ class ClassicalGraspPolicy:
                 T_exec, feasible = prof.execution_pose(self.grasps.poses[i], width, self.size)
                 T_gp = T_ab_obj @ T_exec
                 approach = T_gp[:3, 0]
+                if approach[0] < -self.cfg.max_back_tilt:
+                    # pointing back toward the robot: the IK reaches it with the wrist flipped,
+                    # a configuration the arm's continuous motion from the ready pose never gets
+                    # to (seen: pre-grasp position reached, orientation stuck 166° off)
+                    continue
                 top = max(0.0, -approach[2])
                 clear = min(1.0, (T_ab_obj @ self.grasps.poses[i])[2, 3] - T_ab_obj[2, 3])
                 clear = min(1.0, max(0.0, clear / 0.03))
                 near = math.exp(-np.linalg.norm(T_gp[:3, 3] - ee) / 0.3)
+                turn = math.exp(-_rpy_travel(goal_rpy, T_gp[:3, :3]) / 1.0)
                 score = (self.cfg.w_quality * float(self.grasps.scores[i]) + self.cfg.w_top * top
-                         + self.cfg.w_clear * clear + self.cfg.w_near * near)
+                         + self.cfg.w_clear * clear + self.cfg.w_near * near + self.cfg.w_turn * turn)
                 score += prof.tilt_weight * prof.tilt_score(-approach[2]) - (0.0 if feasible else 1.0)
                 if best is not None and score <= best[0]:
                     continue
                 q = self._reach(T_gp, self._q_home)
                 if q is None:
                     continue
-                pre = T_gp.copy()
-                pre[:3, 3] -= self.cfg.pregrasp_offset * approach
-                if self._reach(pre, q) is None:
+                # the full back-off first; a shorter one where the full one is out of reach
+                # (a top-down pre-grasp above a high table: the arm cannot point down there)
+                for off in (self.cfg.pregrasp_offset, self.cfg.pregrasp_offset_min):
+                    pre = T_gp.copy()
+                    pre[:3, 3] -= off * approach
+                    if self._reach(pre, q) is not None:
+                        break
+                else:
                     continue
                 T_w = obs.arm_base_world
                 best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw, q)
@@ -573,12 +599,16 @@ class ClassicalGraspPolicy:
             self._align_hist.append(self.object_world[:3, 3].copy())
             recent = np.array(self._align_hist[-cfg.converge_window:])
             converged = len(recent) >= cfg.converge_window and float(recent.std(axis=0).max()) < cfg.converge_std
-            if self._counter < 3 or ((not settled or not converged) and self._counter < cfg.max_align_steps):
+            # after three fruitless re-approaches, re-plan only every ~12 steps (each plan runs
+            # the IK on every candidate; nothing changes while the object stays out of reach)
+            wait = 3 if self._unreachable < 3 else 12
+            if self._counter < wait or ((not settled or not converged) and self._counter < cfg.max_align_steps):
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             plan = self._plan_grasp(obs, self.object_world)
             if plan is None:
                 # nothing reachable from here: step closer (or back) and try again
                 p = (T_ab_inv @ self.object_world)[:3, 3]
+                self._unreachable += 1
                 self.log.append(f"{obs.step}: no reachable candidate at {p[0]:.2f} m: re-approach")
                 self.cfg = _with(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
                 self.phase = Phase.APPROACH
@@ -672,6 +702,13 @@ class ClassicalGraspPolicy:
 def _inside_limits(q: np.ndarray, arm, margin: float) -> bool:
     """All joints at least ``margin`` [rad] inside their limits (a pose with room to carry)."""
     return bool(np.all(q > arm.lower + margin) and np.all(q < arm.upper - margin))
+
+
+def _rpy_travel(goal_rpy: np.ndarray, R_target: np.ndarray) -> float:
+    """Largest per-angle change [rad] the command makes going from ``goal_rpy`` to
+    ``R_target`` (it clips each of roll, pitch and yaw to 0.06 rad per step)."""
+    rpy = _closest_rpy(matrix_to_rpy(R_target), goal_rpy)
+    return float(np.abs((rpy - goal_rpy + math.pi) % (2 * math.pi) - math.pi).max())
 
 
 def _axis_angle(axis, angle: float) -> np.ndarray:
