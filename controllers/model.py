@@ -78,8 +78,16 @@ def rpy_to_matrix(r: float, p: float, y: float) -> np.ndarray:
 
 
 def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
-    """Inverse of ``rpy_to_matrix`` (pitch in [-π/2, π/2])."""
+    """Inverse of ``rpy_to_matrix`` (pitch in [-π/2, π/2]).
+
+    At pitch ±π/2 (an exactly vertical x axis: a top-down grasp) roll and yaw turn about the
+    same axis and only their difference is defined; ``R[2, 1], R[2, 2], R[1, 0], R[0, 0]`` are
+    then all zero and ``atan2(0, 0)`` would drop the rotation about the vertical. There roll
+    is 0 and the yaw comes from the y column: ``Rz(y) Ry(±π/2)`` has ``R[0, 1] = −sin y``,
+    ``R[1, 1] = cos y``."""
     p = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    if math.hypot(R[0, 0], R[1, 0]) < 1e-9:
+        return np.array([0.0, p, math.atan2(-R[0, 1], R[1, 1])])
     r = math.atan2(R[2, 1], R[2, 2])
     y = math.atan2(R[1, 0], R[0, 0])
     return np.array([r, p, y])

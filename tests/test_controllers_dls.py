@@ -88,3 +88,23 @@ def test_full_model_jacobian_local_world_aligned(urdf):
         m.set_configuration(plus[:3], plus[3:7], plus[7:])
         Jfd[:, i] = (m.frame_pose("grasp_point")[:3, 3] - p0) / h
     assert np.allclose(J[:3], Jfd, atol=1e-4)
+
+
+def test_rpy_round_trip_including_top_down():
+    """``matrix_to_rpy`` inverts ``rpy_to_matrix`` everywhere, gimbal lock included: an
+    exactly top-down frame turned about the vertical has R[2,1] = R[2,2] = R[1,0] = R[0,0] = 0,
+    and the turn was once lost (the policy then aimed a box grasp 80° off)."""
+    import math
+
+    from controllers.model import matrix_to_rpy, rpy_to_matrix, rotation_angle
+
+    rng = np.random.default_rng(0)
+    cases = [tuple(rng.uniform(-math.pi, math.pi, 3) * (1, 0.5, 1)) for _ in range(200)]
+    cases += [(r, s * math.pi / 2, y) for r in (0.0, 0.7, -2.0) for y in (0.0, 0.18, -2.9) for s in (1, -1)]
+    for rpy in cases:
+        R = rpy_to_matrix(*rpy)
+        assert rotation_angle(R.T @ rpy_to_matrix(*matrix_to_rpy(R))) < 1e-7, rpy
+    # the exact matrix the policy built: top-down, turned 0.178 rad about the vertical
+    c, s = math.cos(0.1778), math.sin(0.1778)
+    R = np.array([[0.0, -c, s], [0.0, s, c], [-1.0, 0.0, 0.0]])
+    assert rotation_angle(R.T @ rpy_to_matrix(*matrix_to_rpy(R))) < 1e-9
