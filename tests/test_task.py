@@ -73,7 +73,8 @@ def test_short_seeded_episode_is_bit_for_bit_reproducible(task):
 
 def test_lost_target_makes_the_policy_stop(task):
     """After a few steps with the target in view, every view goes blank: within the estimate's
-    age limit the policy stops the base and the arm instead of walking on toward a stale goal."""
+    age limit the policy stops the base, and the hand only holds its ready pose (turned to look
+    where the target was last seen) instead of walking on toward a stale goal."""
     from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
@@ -93,7 +94,15 @@ def test_lost_target_makes_the_policy_stop(task):
         actions.append(a)
     last = actions[-1]
     assert pol.phase == Phase.WAIT
-    assert last[7] == 0 and last[8] == 0 and np.all(last[:6] == 0)
+    assert last[7] == 0 and last[8] == 0, "the base must stop"
+    from devigrasp.task import denormalize_action
+
+    u = denormalize_action(last)
+    ready = np.asarray(pol.cfg.ready_position)
+    before = np.linalg.norm(obs.ee_goal[:3] - ready)
+    after = np.linalg.norm(obs.ee_goal[:3] + u[:3] - ready)
+    assert after <= before + 1e-9, "the hand may only go to (or stay at) its ready position"
+    assert last[6] >= 0, "the gripper stays open"
 
 
 def test_check_env_passes():

@@ -16,10 +16,11 @@ object (its size and candidate set, as a known-object grasp pipeline does); and,
 ``oracle``, which reads the privileged object pose (the upper bound of DESIGN §7).
 
 **From the estimate to an object pose.** The estimators track the robust centre of the
-*visible* surface. The policy turns it into the object frame origin (bottom centre) with the
-known object size: z − ``visible_height_fraction``·H, and pushed away from the viewing
-direction by ``visible_depth_fraction``·(half the footprint) times the horizontal part of the
-viewing ray (zero when looking straight down). Yaw comes from the principal axis of the
+*visible* surface. Before fusion, each view's point is pushed away from its camera along the
+horizontal part of its viewing ray by ``VISIBLE_OFFSET[category][view]``·(half the
+footprint) (zero when looking straight down; measured per category and camera). The base
+height is the table top seen around the mask (``_update_support``; fallback z −
+``visible_height_fraction``·H). Yaw comes from the principal axis of the
 back-projected mask points of the latest valid view (held when no view sees the target); the
 two yaws 180° apart are both scored.
 
@@ -57,7 +58,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -80,6 +81,17 @@ defaults to 3) lets the persistent recovery hypothesis average longer. Measured 
 analytic ball scene of ``perception.evaluate`` (12 episodes × 80 steps, RMSE after step 20,
 difficult): raw 6.3 cm, EMA 2.7, Kalman default 3.4 → 2.2 with these settings, THM default
 2.9 → 1.9."""
+
+
+VISIBLE_OFFSET = {
+    "ball": (0.75, 0.75), "bottle": (0.8, 1.0), "bowl": (0.75, -0.3), "box": (1.1, 0.85),
+    "mug": (0.75, 0.25), "tool": (0.6, 1.0), "user": (0.75, 0.75),
+}
+"""Per category, (forward, wrist): how far the centre of a view's visible target surface lies
+toward that camera, in half footprints per unit of the view ray's horizontal part. Measured
+at level ``none`` along 33 oracle-driven episodes (median over ~200–350 views per cell of the
+push that puts each view's point on the object's axis). The wrist camera looks into a bowl:
+its visible centre is the far inner wall (negative)."""
 
 
 class Phase(str, enum.Enum):
@@ -133,12 +145,17 @@ class ClassicalConfig:
     ready_position: tuple = (0.30, 0.0, 0.22)
     """[m] arm-base frame: where the gripper waits while the base approaches."""
     ready_rpy: tuple = (0.0, 1.2, 0.0)
-    """[rad] pointing down and ahead: close to most top-down and tilted candidates."""
+    """[rad] pointing down and ahead: close to most top-down and tilted candidates; the
+    pitch is the steepest the look-at ready pose uses (``_ready_pose``)."""
+    min_ready_pitch: float = 0.3
+    """[rad] the flattest the ready pose looks (at a high table's object)."""
     lift_height: float = 0.42
     initial_lift: float = 0.03
     """[m] straight up (no rotation) before the lift swings to its final pose."""
     replan_distance: float = 0.03
     """[m] re-plan when the estimated object moves this much."""
+    yaw_window: int = 10
+    """views in the footprint yaw's circular mean (``_update_yaw``)"""
     max_estimate_age: int = 8
     """An estimate not refreshed by a measurement for more steps than this counts as lost
     (1.3 s): short holds are what THM and the filters are for; acting longer on a stale
@@ -146,8 +163,16 @@ class ClassicalConfig:
     visible_height_fraction: float = 0.5
     """Fallback only (no support surface seen yet): base z = estimate z − this · height."""
     support_window: int = 20
-    visible_depth_fraction: float = 0.5
     max_retries: int = 3
+    estimate_clearance: dict = field(default_factory=lambda: {
+        "bowl": 0.015, "box": 0.010, "mug": 0.010, "tool": 0.010, "bottle": 0.006, "ball": 0.003,
+        "user": 0.008})
+    """[m] fixed jaw to the object's face when the target is estimated (``_profile``), per
+    category. 15 mm for every category (thm at difficult, 33 episodes): bowls 4/6 → 6/6, but
+    balls rolled away from the longer push of the closing jaw and boxes' top-edge rule failed;
+    balls keep their profile's 3 mm."""
+    estimate_margin: float = 0.010
+    """[m] extra opening when the target is estimated."""
     max_back_tilt: float = 0.17
     """Largest component of the approach axis pointing back at the robot (sin 10°)."""
     w_quality: float = 0.3
@@ -196,6 +221,8 @@ class ClassicalGraspPolicy:
         self._plan = None
         self._plan_origin = None
         self._yaw = 0.0
+        self._yaws: list = []
+        self._category = getattr(obs, "object_category", None)
         self._counter = 0
         self._retries = 0
         self._align_hist = []
@@ -204,6 +231,7 @@ class ClassicalGraspPolicy:
         self._phase_steps = 0
         self._excluded: set = set()
         self._unreachable = 0
+        self._lost_steps = 0
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
@@ -218,10 +246,21 @@ class ClassicalGraspPolicy:
         if self.estimator is None:
             return obs.object_pose_world.copy()
         observations = []
+        k_view = VISIBLE_OFFSET.get(obs.object_category, VISIBLE_OFFSET["user"])
+        half = 0.5 * min(self.size[0], self.size[1])
         for name, frame in obs.views.items():
             o = self.estimator.observe(frame, obs.time)
             if o is not None and o.valid and o.point is not None:
-                o = o.with_point(obs.jitter(o.point, name))
+                # the visible surface's centre lies toward the camera: push it back along this
+                # view's horizontal ray by the measured fraction of the half footprint
+                p = np.asarray(o.point, float)
+                ray = p - frame.T_world_camera[:3, 3]
+                ray /= max(1e-9, np.linalg.norm(ray))
+                p = p.copy()
+                p[:2] += k_view[0 if name == "forward" else 1] * half * ray[:2]
+                if self.size[0] > 2.0 * self.size[1]:
+                    p[:2] += self._along_axis_offset(frame)
+                o = o.with_point(obs.jitter(p, name))
                 self._update_yaw(frame)
                 self._update_support(frame)
             observations.append(o)
@@ -229,13 +268,7 @@ class ClassicalGraspPolicy:
         self.last_estimate = est
         if not est.valid or est.position is None or est.age > self.cfg.max_estimate_age:
             return None
-        p = np.asarray(est.position, float)
-        eye = obs.arm_base_world[:3, 3]
-        ray = p - eye
-        ray /= max(1e-9, np.linalg.norm(ray))
-        half = 0.5 * min(self.size[0], self.size[1])
-        origin = p.copy()
-        origin[:2] += self.cfg.visible_depth_fraction * half * ray[:2]
+        origin = np.asarray(est.position, float).copy()
         if self._support:
             # the object rests on the table: its base is the table top seen around it
             origin[2] = float(np.median(self._support[-self.cfg.support_window:]))
@@ -245,6 +278,33 @@ class ClassicalGraspPolicy:
         T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
         T[:3, 3] = origin
         return T
+
+    @staticmethod
+    def _along_axis_offset(frame) -> np.ndarray:
+        """(2,) world xy shift from the mask's mean point to the middle of its extent along its
+        principal axis: an elongated object's visible centre sits toward its bulky end (a
+        screwdriver's handle: 3.9 cm off its middle, which is the object frame's origin).
+        Zero when the mask touches the image border (the extent is cut) or has no clear axis."""
+        m = frame.mask
+        if m.sum() < 12 or m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any():
+            return np.zeros(2)
+        v, u = np.nonzero(m)
+        z = frame.depth[v, u].astype(float)
+        ok = np.isfinite(z) & (z > 0.05)
+        if ok.sum() < 12:
+            return np.zeros(2)
+        u, v, z = u[ok], v[ok], z[ok]
+        K, T = frame.K, frame.T_world_camera
+        pts = (T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]) + T[:3, 3:4])[:2]
+        mean = pts.mean(axis=1)
+        d = pts - mean[:, None]
+        w, vec = np.linalg.eigh(d @ d.T / d.shape[1])
+        if w[1] < 4.0 * max(w[0], 1e-12):
+            return np.zeros(2)
+        axis = vec[:, 1]
+        s = axis @ d
+        lo, hi = np.percentile(s, [2, 98])
+        return 0.5 * (lo + hi) * axis
 
     def _update_edge(self, obs: StepObservation, frame) -> None:
         """Track the table's front face from the forward depth image (not the target mask).
@@ -330,28 +390,51 @@ class ClassicalGraspPolicy:
             self._support.append(float(np.percentile(low, 75)))
 
     def _update_yaw(self, frame) -> None:
-        """Principal horizontal axis of the back-projected mask points."""
-        mask = frame.mask
-        v, u = np.nonzero(mask)
+        """Footprint yaw from the mask, kept as a circular mean over the last ``yaw_window``
+        views.
+
+        Mask pixels are cast onto the horizontal plane of the object's top (the table top seen
+        around it plus the known height) instead of back-projected with their depth: at
+        ``difficult`` depth noise (30 % of the range) smeared the points along the viewing
+        rays, and the principal axis followed the rays (a 5 cm cube's yaw jumped 90°). Boxes
+        use the minimum-area rectangle (its long side, or any side of a square box: period
+        90°); other objects the principal axis, when one is clearly dominant (period 180°)."""
+        import cv2
+
+        v, u = np.nonzero(frame.mask)
         if u.size < 12:
             return
-        z = frame.depth[v, u]
-        ok = np.isfinite(z) & (z > 0)
-        if ok.sum() < 12:
+        K, T = frame.K, frame.T_world_camera
+        rays = T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.size)])
+        cam = T[:3, 3]
+        if self._support:
+            z_top = float(np.median(self._support[-self.cfg.support_window:])) + self.size[2]
+        elif self.object_world is not None:
+            z_top = float(self.object_world[2, 3]) + self.size[2]
+        else:
             return
-        u, v, z = u[ok], v[ok], z[ok]
-        K = frame.K
-        x = (u - K[0, 2]) / K[0, 0] * z
-        y = (v - K[1, 2]) / K[1, 1] * z
-        pts = (frame.T_world_camera[:3, :3] @ np.stack([x, y, z]) + frame.T_world_camera[:3, 3:4])[:2]
-        pts = pts - pts.mean(axis=1, keepdims=True)
-        cov = pts @ pts.T / pts.shape[1]
-        w, vec = np.linalg.eigh(cov)
-        if w[1] < 1.5 * max(w[0], 1e-12):
-            return  # no dominant axis (round footprint, or seen end-on): keep the last yaw
-        axis = vec[:, 1]
+        down = rays[2] < -1e-3
+        if down.sum() < 12 or cam[2] <= z_top + 0.02:
+            return
+        t = (z_top - cam[2]) / rays[2, down]
+        pts = cam[:2, None] + rays[:2, down] * t
+        square = self.size[0] < 1.25 * self.size[1]
+        if self._category == "box":
+            (w, h), ang = cv2.minAreaRect((pts.T * 1000.0).astype(np.float32))[1:]
+            yaw = math.radians(ang) + (0.0 if w >= h else math.pi / 2)
+            period = math.pi / 2 if square else math.pi
+        else:
+            c = pts - pts.mean(axis=1, keepdims=True)
+            ev, vec = np.linalg.eigh(c @ c.T / c.shape[1])
+            if ev[1] < 1.5 * max(ev[0], 1e-12):
+                return  # no dominant axis (round footprint, or seen end-on): keep the last yaw
+            yaw = math.atan2(vec[1, 1], vec[0, 1])
+            period = math.pi
+        self._yaws = (self._yaws + [yaw])[-self.cfg.yaw_window:]
+        k = 2 * math.pi / period
+        mean = math.atan2(np.mean(np.sin(k * np.array(self._yaws))), np.mean(np.cos(k * np.array(self._yaws)))) / k
         # the object's x axis is its long footprint axis in the library (size[0] >= size[1])
-        self._yaw = math.atan2(axis[1], axis[0])
+        self._yaw = mean
 
     # -- planning --------------------------------------------------------------------------
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
@@ -377,7 +460,7 @@ class ClassicalGraspPolicy:
                 width = float(self.grasps.widths[i])
                 # per-category execution geometry (grasp_profiles: pinch position along the
                 # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasplab
-                prof = profile_for(obs.object_category, width)
+                prof = self._profile(obs.object_category, width)
                 T_exec, feasible = prof.execution_pose(self.grasps.poses[i], width, self.size)
                 T_gp = T_ab_obj @ T_exec
                 approach = T_gp[:3, 0]
@@ -540,6 +623,39 @@ class ClassicalGraspPolicy:
         hist = self._ee_hist = (getattr(self, "_ee_hist", []) + [p])[-4:]
         return len(hist) == 4 and max(np.linalg.norm(h - p) for h in hist) < 0.002
 
+    def _ready_pose(self, obs: StepObservation) -> np.ndarray:
+        """World pose of the hand while the base walks: at ``ready_position``, turned so that
+        the wrist camera (looking along the approach axis) points at the object's last
+        estimate, but never flatter than ``min_ready_pitch`` nor steeper than ``ready_rpy``'s
+        pitch. A fixed down-and-ahead pose lost the target near high tables: the forward
+        camera's view ends ~11° above the horizon and the wrist camera looked at the table
+        20 cm short of the object, so the estimate went stale and the policy waited forever."""
+        cfg = self.cfg
+        pitch, yaw = cfg.ready_rpy[1], cfg.ready_rpy[2]
+        if self.object_world is not None:
+            c = np.linalg.inv(obs.arm_base_world) @ self.object_world
+            d = c[:3, 3] + np.array([0.0, 0.0, 0.5 * self.size[2]]) - np.asarray(cfg.ready_position)
+            horizontal = math.hypot(d[0], d[1])
+            if horizontal > 0.05:
+                pitch = float(np.clip(math.atan2(-d[2], horizontal), cfg.min_ready_pitch, cfg.ready_rpy[1]))
+                yaw = float(np.clip(math.atan2(d[1], d[0]), -0.6, 0.6))
+        return obs.arm_base_world @ _pose(cfg.ready_position, (0.0, pitch, yaw))
+
+    def _profile(self, category, width: float):
+        """The category's execution profile (``devigrasp.grasp_profiles``), widened for an
+        estimated target: the profiles were tuned on true poses (±3 mm), and a fixed jaw set
+        3 mm off the object's face lands on its top under the centimetre errors of an estimate
+        (seen: a 5 cm cube's grasp stalled 3 cm above its target). With an estimator the fixed
+        jaw stands ``estimate_clearance`` off and the jaws open ``estimate_margin`` wider."""
+        from ..grasp_profiles import profile_for
+
+        prof = profile_for(category, width)
+        if self.estimator is None:
+            return prof
+        c = self.cfg.estimate_clearance.get(category, self.cfg.estimate_clearance["user"])
+        return prof.with_(fixed_jaw_clearance=max(prof.fixed_jaw_clearance, c),
+                          open_margin=prof.open_margin + self.cfg.estimate_margin)
+
     def _open_command(self) -> float:
         """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
         if self._plan is None:
@@ -548,7 +664,7 @@ class ClassicalGraspPolicy:
         from ..grasp_profiles import profile_for
 
         width = self._plan[3]
-        return profile_for(getattr(self, "_profile_category", None), width).open_command(width)
+        return self._profile(getattr(self, "_profile_category", None), width).open_command(width)
 
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
@@ -559,8 +675,18 @@ class ClassicalGraspPolicy:
                 self._resume = self.phase
                 self.phase = Phase.WAIT
                 self.log.append(f"{obs.step}: target lost in {self._resume.value}: stop and wait")
-            g = self._open_command() if self._resume in (Phase.PREGRASP, Phase.GRASP) else 0.5
-            return normalize_action(np.array([0, 0, 0, 0, 0, 0, g, 0.0, 0.0]))
+            if self._resume in (Phase.PREGRASP, Phase.GRASP):
+                return normalize_action(np.array([0, 0, 0, 0, 0, 0, self._open_command(), 0.0, 0.0]))
+            # base stopped; the wrist camera keeps looking where the target was last seen.
+            # Never seen at all (a high table's object above the forward camera's view): the
+            # wrist camera looks straight ahead, and after a few steps the base backs off
+            # slowly, which lowers the target into the forward view.
+            self._lost_steps += 1
+            if self.object_world is None:
+                v = -0.12 if self._lost_steps > 5 else 0.0
+                return self._toward(obs, obs.arm_base_world @ _pose(self.cfg.ready_position, (0.0, 0.0, 0.0)), 0.5, v)
+            return self._toward(obs, self._ready_pose(obs), 0.5)
+        self._lost_steps = 0
         if self.phase == Phase.WAIT:
             self.phase = self._resume
             self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
@@ -589,8 +715,7 @@ class ClassicalGraspPolicy:
                 v = omega = 0.0
             # meanwhile bring the gripper to a ready pose, pointing down and ahead (saves the
             # ~25 steps the 0.06 rad/step rotation limit costs after stopping)
-            ready = obs.arm_base_world @ _pose(cfg.ready_position, cfg.ready_rpy)
-            a = self._toward(obs, ready, 0.5, v, omega)
+            a = self._toward(obs, self._ready_pose(obs), 0.5, v, omega)
             return a
 
         if self.phase == Phase.ALIGN:
