@@ -629,10 +629,12 @@ class ClassicalGraspPolicy:
         estimate, but never flatter than ``min_ready_pitch`` nor steeper than ``ready_rpy``'s
         pitch. A fixed down-and-ahead pose lost the target near high tables: the forward
         camera's view ends ~11° above the horizon and the wrist camera looked at the table
-        20 cm short of the object, so the estimate went stale and the policy waited forever."""
+        20 cm short of the object, so the estimate went stale and the policy waited forever.
+        The ``oracle`` needs no view and keeps the fixed pose: looking cost it 4 of 33
+        episodes (64 % → 52 %), the extra turn to a top-down candidate after a flat look."""
         cfg = self.cfg
         pitch, yaw = cfg.ready_rpy[1], cfg.ready_rpy[2]
-        if self.object_world is not None:
+        if self.object_world is not None and self.estimator is not None:
             c = np.linalg.inv(obs.arm_base_world) @ self.object_world
             d = c[:3, 3] + np.array([0.0, 0.0, 0.5 * self.size[2]]) - np.asarray(cfg.ready_position)
             horizontal = math.hypot(d[0], d[1])
