@@ -294,8 +294,7 @@ class ClassicalGraspPolicy:
         if ok.sum() < 12:
             return np.zeros(2)
         u, v, z = u[ok], v[ok], z[ok]
-        K, T = frame.K, frame.T_world_camera
-        pts = (T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]) + T[:3, 3:4])[:2]
+        pts = _pixels_to_world(frame, u, v, z)[:2]
         mean = pts.mean(axis=1)
         d = pts - mean[:, None]
         w, vec = np.linalg.eigh(d @ d.T / d.shape[1])
@@ -322,12 +321,7 @@ class ClassicalGraspPolicy:
         v, u = np.nonzero((d > 0.05) & (d < 2.5) & ~m)
         if u.size < 5:
             return
-        z = d[v, u].astype(float)
-        K = frame.K
-        x = (2 * u - K[0, 2]) / K[0, 0] * z
-        y = (2 * v - K[1, 2]) / K[1, 1] * z
-        T = frame.T_world_camera
-        pw = T[:3, :3] @ np.stack([x, y, z]) + T[:3, 3:4]
+        pw = _pixels_to_world(frame, 2 * u, 2 * v, d[v, u].astype(float))
         base_z = self.object_world[2, 3]
         band = (pw[2] < base_z - self.cfg.edge_band[0]) & (pw[2] > base_z - self.cfg.edge_band[1])
         if band.sum() < 5:
@@ -376,13 +370,12 @@ class ClassicalGraspPolicy:
         if u.size < 6:
             return
         z = d[v, u].astype(float)
-        K, T = frame.K, frame.T_world_camera
-        pts = T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]) + T[:3, 3:4]
+        pts = _pixels_to_world(frame, u, v, z)
         mv, mu = np.nonzero(frame.mask & (d > 0.05))
         if mu.size < 3:
             return
         zt = d[mv, mu].astype(float)
-        tp = T[:3, :3] @ np.stack([(mu - K[0, 2]) / K[0, 0] * zt, (mv - K[1, 2]) / K[1, 1] * zt, zt]) + T[:3, 3:4]
+        tp = _pixels_to_world(frame, mu, mv, zt)
         low = pts[2][pts[2] < np.percentile(tp[2], 50)]
         # the table top, not the floor seen past the table's edge: within 0.3 m below the target
         low = low[low > np.percentile(tp[2], 50) - 0.3]
@@ -404,8 +397,8 @@ class ClassicalGraspPolicy:
         v, u = np.nonzero(frame.mask)
         if u.size < 12:
             return
-        K, T = frame.K, frame.T_world_camera
-        rays = T[:3, :3] @ np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.size)])
+        T = frame.T_world_camera
+        rays = _pixels_to_world(frame, u, v)
         cam = T[:3, 3]
         if self._support:
             z_top = float(np.median(self._support[-self.cfg.support_window:])) + self.size[2]
@@ -440,7 +433,6 @@ class ClassicalGraspPolicy:
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
         """Best reachable candidate as ``(score, T_world_grasp_point, T_world_pregrasp, width,
         index, yaw_flip, q_grasp)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
-        from ..grasp_profiles import profile_for
 
         self._profile_category = obs.object_category
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
@@ -663,7 +655,6 @@ class ClassicalGraspPolicy:
         if self._plan is None:
             return 0.5
         # the profile's margin over the width (grasp_profiles; 38 mm as measured)
-        from ..grasp_profiles import profile_for
 
         width = self._plan[3]
         return self._profile(getattr(self, "_profile_category", None), width).open_command(width)
@@ -824,6 +815,15 @@ class ClassicalGraspPolicy:
                 self.phase = Phase.HOLD
             return self._toward(obs, target, -1.0)
         return self._toward(obs, self._lift_path[-1], -1.0)
+
+
+def _pixels_to_world(frame, u: np.ndarray, v: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+    """(3, N) world points of pixels (u, v) at depths ``z`` [m] (OpenCV pinhole with the
+    frame's ``K`` and ``T_world_camera``); ``z=None``: the rays' world directions (unit depth)."""
+    K, T = frame.K, frame.T_world_camera
+    zz = np.ones(np.shape(u)) if z is None else z
+    cam = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz])
+    return T[:3, :3] @ cam if z is None else T[:3, :3] @ cam + T[:3, 3:4]
 
 
 def _inside_limits(q: np.ndarray, arm, margin: float) -> bool:
