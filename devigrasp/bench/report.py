@@ -159,8 +159,15 @@ def _level_plot(rows, metric: str, ylabel: str, path: Path) -> Path:
 def _per_object_plot(records, policies: Sequence[str], path: Path) -> Path:
     levels = {r["level"] for r in records}
     chosen = [r for r in records if r["level"] == "difficult"] if "difficult" in levels else list(records)
-    objects = sorted({(r["category"], r["object"]) for r in chosen})
-    names = [Path(o).stem if os.sep in o else o for _, o in objects]
+    # terrain is not an object property: on flat ground when there is any
+    flat = any(r["terrain"] == "flat" for r in chosen)
+    if flat:
+        chosen = [r for r in chosen if r["terrain"] == "flat"]
+    # seen objects first, then the unseen split (the paper's unseen-object figure)
+    order = {"seen": 0, "unseen": 1}
+    objects = sorted({(order.get(r.get("split"), 2), r["category"], r["object"]) for r in chosen})
+    names = [Path(o).stem if os.sep in o else o for _, _, o in objects]
+    objects = [(c, o) for _, c, o in objects]
     pols = [p for p in policies if any(r["policy"] == p for r in chosen)]
     by = group(chosen, ("policy", "object"))
     fig, ax = _figure(max(6.4, 0.35 * len(objects) * max(1, len(pols)) ** 0.5 + 2), 4.2)
@@ -172,9 +179,15 @@ def _per_object_plot(records, policies: Sequence[str], path: Path) -> Path:
     ax.set_xticks(range(len(objects)), names, rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("SR (%)")
     ax.set_ylim(0, 100)
+    split_of = {r["object"]: r.get("split") for r in chosen}
+    n_seen = sum(1 for _, o in objects if split_of.get(o) == "seen")
+    if 0 < n_seen < len(objects):
+        ax.axvline(n_seen - 0.5, color="0.4", linestyle="--", linewidth=1)
+        ax.text(n_seen - 0.4, 97, "unseen →", fontsize=8, va="top", color="0.3")
     which = "level difficult" if "difficult" in levels else "all levels pooled"
+    which += ", flat terrain" if flat else ""
     ax.set_title(f"Success rate per object ({which})", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # outside: bars stay visible
     return _save(fig, path)
 
 
