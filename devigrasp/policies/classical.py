@@ -246,7 +246,7 @@ class ClassicalGraspPolicy:
         if self.estimator is None:
             return obs.object_pose_world.copy()
         observations = []
-        k_view = VISIBLE_OFFSET.get(obs.object_category, VISIBLE_OFFSET["user"])
+        k_view = VISIBLE_OFFSET.get(self._category, VISIBLE_OFFSET["user"])
         half = 0.5 * min(self.size[0], self.size[1])
         for name, frame in obs.views.items():
             o = self.estimator.observe(frame, obs.time)
@@ -271,7 +271,7 @@ class ClassicalGraspPolicy:
         origin = np.asarray(est.position, float).copy()
         if self._support:
             # the object rests on the table: its base is the table top seen around it
-            origin[2] = float(np.median(self._support[-self.cfg.support_window:]))
+            origin[2] = self._support_z()
         else:
             origin[2] -= self.cfg.visible_height_fraction * self.size[2]
         T = np.eye(4)
@@ -295,12 +295,10 @@ class ClassicalGraspPolicy:
             return np.zeros(2)
         u, v, z = u[ok], v[ok], z[ok]
         pts = _pixels_to_world(frame, u, v, z)[:2]
-        mean = pts.mean(axis=1)
-        d = pts - mean[:, None]
-        w, vec = np.linalg.eigh(d @ d.T / d.shape[1])
-        if w[1] < 4.0 * max(w[0], 1e-12):
+        d = pts - pts.mean(axis=1, keepdims=True)
+        axis = _principal_axis(d, ratio=4.0)
+        if axis is None:
             return np.zeros(2)
-        axis = vec[:, 1]
         s = axis @ d
         lo, hi = np.percentile(s, [2, 98])
         return 0.5 * (lo + hi) * axis
@@ -382,6 +380,10 @@ class ClassicalGraspPolicy:
         if low.size >= 4:
             self._support.append(float(np.percentile(low, 75)))
 
+    def _support_z(self) -> float:
+        """The object's base height: median of the last ``support_window`` table-top readings."""
+        return float(np.median(self._support[-self.cfg.support_window:]))
+
     def _update_yaw(self, frame) -> None:
         """Footprint yaw from the mask, kept as a circular mean over the last ``yaw_window``
         views.
@@ -401,7 +403,7 @@ class ClassicalGraspPolicy:
         rays = _pixels_to_world(frame, u, v)
         cam = T[:3, 3]
         if self._support:
-            z_top = float(np.median(self._support[-self.cfg.support_window:])) + self.size[2]
+            z_top = self._support_z() + self.size[2]
         elif self.object_world is not None:
             z_top = float(self.object_world[2, 3]) + self.size[2]
         else:
@@ -417,11 +419,10 @@ class ClassicalGraspPolicy:
             yaw = math.radians(ang) + (0.0 if w >= h else math.pi / 2)
             period = math.pi / 2 if square else math.pi
         else:
-            c = pts - pts.mean(axis=1, keepdims=True)
-            ev, vec = np.linalg.eigh(c @ c.T / c.shape[1])
-            if ev[1] < 1.5 * max(ev[0], 1e-12):
+            axis = _principal_axis(pts - pts.mean(axis=1, keepdims=True), ratio=1.5)
+            if axis is None:
                 return  # no dominant axis (round footprint, or seen end-on): keep the last yaw
-            yaw = math.atan2(vec[1, 1], vec[0, 1])
+            yaw = math.atan2(axis[1], axis[0])
             period = math.pi
         self._yaws = (self._yaws + [yaw])[-self.cfg.yaw_window:]
         k = 2 * math.pi / period
@@ -434,7 +435,6 @@ class ClassicalGraspPolicy:
         """Best reachable candidate as ``(score, T_world_grasp_point, T_world_pregrasp, width,
         index, yaw_flip, q_grasp)``, or None. ``only=(index, yaw_flip)`` re-evaluates one candidate."""
 
-        self._profile_category = obs.object_category
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         ee = obs.ee_pose_arm_base[:3, 3]
         goal_rpy = np.asarray(obs.ee_goal[3:], float)
@@ -452,7 +452,7 @@ class ClassicalGraspPolicy:
                 width = float(self.grasps.widths[i])
                 # per-category execution geometry (grasp_profiles: pinch position along the
                 # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasplab
-                prof = self._profile(obs.object_category, width)
+                prof = self._profile(width)
                 T_exec, feasible = prof.execution_pose(self.grasps.poses[i], width, self.size)
                 T_gp = T_ab_obj @ T_exec
                 approach = T_gp[:3, 0]
@@ -572,9 +572,7 @@ class ClassicalGraspPolicy:
         if max_step is not None and np.linalg.norm(dp) > max_step:
             dp *= max_step / np.linalg.norm(dp)
         u[:3] = np.clip(dp, -ACTION_SCALE[:3], ACTION_SCALE[:3])
-        rpy_t = _closest_rpy(matrix_to_rpy(T_target[:3, :3]), goal[3:])
-        d = (rpy_t - goal[3:] + math.pi) % (2 * math.pi) - math.pi
-        u[3:6] = np.clip(d, -ACTION_SCALE[3:6], ACTION_SCALE[3:6])
+        u[3:6] = np.clip(_rpy_delta(goal[3:], T_target[:3, :3]), -ACTION_SCALE[3:6], ACTION_SCALE[3:6])
         u[6] = gripper
         u[7], u[8] = v, omega
         return normalize_action(u)
@@ -635,7 +633,7 @@ class ClassicalGraspPolicy:
                 yaw = float(np.clip(math.atan2(d[1], d[0]), -0.6, 0.6))
         return obs.arm_base_world @ _pose(cfg.ready_position, (0.0, pitch, yaw))
 
-    def _profile(self, category, width: float):
+    def _profile(self, width: float):
         """The category's execution profile (``devigrasp.grasp_profiles``), widened for an
         estimated target: the profiles were tuned on true poses (±3 mm), and a fixed jaw set
         3 mm off the object's face lands on its top under the centimetre errors of an estimate
@@ -643,10 +641,10 @@ class ClassicalGraspPolicy:
         jaw stands ``estimate_clearance`` off and the jaws open ``estimate_margin`` wider."""
         from ..grasp_profiles import profile_for
 
-        prof = profile_for(category, width)
+        prof = profile_for(self._category, width)
         if self.estimator is None:
             return prof
-        c = self.cfg.estimate_clearance.get(category, self.cfg.estimate_clearance["user"])
+        c = self.cfg.estimate_clearance.get(self._category, self.cfg.estimate_clearance["user"])
         return prof.with_(fixed_jaw_clearance=max(prof.fixed_jaw_clearance, c),
                           open_margin=prof.open_margin + self.cfg.estimate_margin)
 
@@ -655,9 +653,8 @@ class ClassicalGraspPolicy:
         if self._plan is None:
             return 0.5
         # the profile's margin over the width (grasp_profiles; 38 mm as measured)
-
         width = self._plan[3]
-        return self._profile(getattr(self, "_profile_category", None), width).open_command(width)
+        return self._profile(width).open_command(width)
 
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
@@ -831,11 +828,24 @@ def _inside_limits(q: np.ndarray, arm, margin: float) -> bool:
     return bool(np.all(q > arm.lower + margin) and np.all(q < arm.upper - margin))
 
 
+def _rpy_delta(goal_rpy: np.ndarray, R_target: np.ndarray) -> np.ndarray:
+    """Wrapped roll/pitch/yaw change [rad] from ``goal_rpy`` to ``R_target`` (of its two RPY
+    triples, the one nearer the goal)."""
+    rpy = _closest_rpy(matrix_to_rpy(R_target), goal_rpy)
+    return (rpy - goal_rpy + math.pi) % (2 * math.pi) - math.pi
+
+
 def _rpy_travel(goal_rpy: np.ndarray, R_target: np.ndarray) -> float:
     """Largest per-angle change [rad] the command makes going from ``goal_rpy`` to
     ``R_target`` (it clips each of roll, pitch and yaw to 0.06 rad per step)."""
-    rpy = _closest_rpy(matrix_to_rpy(R_target), goal_rpy)
-    return float(np.abs((rpy - goal_rpy + math.pi) % (2 * math.pi) - math.pi).max())
+    return float(np.abs(_rpy_delta(goal_rpy, R_target)).max())
+
+
+def _principal_axis(centred: np.ndarray, ratio: float) -> np.ndarray | None:
+    """Unit principal axis of centred 2-D points (2, N), or None unless its variance is at
+    least ``ratio`` times the other's."""
+    w, vec = np.linalg.eigh(centred @ centred.T / centred.shape[1])
+    return vec[:, 1] if w[1] >= ratio * max(w[0], 1e-12) else None
 
 
 def _axis_angle(axis, angle: float) -> np.ndarray:
