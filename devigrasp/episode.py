@@ -65,11 +65,12 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
                      max_steps: int | None = None, recorder=None) -> EpisodeOutcome:
     """Reset ``task`` to episode ``seed`` and let ``policy`` drive it to the end."""
     from .grasps import grasps_for
+    from .world.objects import object_com
 
     t_start = time.perf_counter()
     obs: StepObservation = task.reset(seed, object_name=object_name)
     grasps = grasps_for(task.object_spec)
-    policy.reset(obs, grasps, task.object_spec.size)
+    policy.reset(obs, grasps, task.object_spec.size, com=object_com(task.object_spec))
     limit = max_steps or task.config.max_steps
     actions = []
     policy_s = 0.0

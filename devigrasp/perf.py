@@ -78,13 +78,14 @@ def task_benchmarks(steps: int = 40) -> dict[str, float]:
     from .grasps import grasps_for
     from .policies import ClassicalGraspPolicy
     from .task import GraspTask, TaskConfig
+    from .world.objects import object_com
 
     with GraspTask(TaskConfig(level="difficult", object="mug_classic_090")) as task:
         t0 = time.perf_counter()
         obs = task.reset(0)
         reset_ms = (time.perf_counter() - t0) * 1e3
         policy = ClassicalGraspPolicy("thm")
-        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
         rows = {k: [] for k in ("step", "physics", "control", "cameras", "policy")}
         for _ in range(steps):
             before = dict(task.timings)

@@ -219,6 +219,7 @@ class Worker:
 
         from .episode import get_task
         from .grasps import grasps_for
+        from .world.objects import object_com
 
         cfg = self.cfg
         t0 = time.perf_counter()
@@ -228,7 +229,7 @@ class Worker:
         grasps = grasps_for(task.object_spec)
         size = task.object_spec.size
         expert = self._expert()
-        expert.reset(obs, grasps, size)
+        expert.reset(obs, grasps, size, com=object_com(task.object_spec))
         policy = None
         if learner is not None and beta < 1.0:
             net = self._net(cfg.kind, model_cfg, learner)

@@ -48,7 +48,7 @@ class TeacherPolicy:
         self.log: list[str] = []
         self.last_alpha = None
 
-    def reset(self, obs, grasps, object_size) -> None:
+    def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
         self.log = []
 
@@ -71,7 +71,7 @@ class StudentPolicy:
         self.h = None
         self.log: list[str] = []
 
-    def reset(self, obs=None, grasps=None, object_size=None) -> None:
+    def reset(self, obs=None, grasps=None, object_size=None, com=None) -> None:
         self.featurizer.reset()
         self.h = None
         self.log = []

@@ -308,3 +308,22 @@ def test_set_object_pose_and_remove(tmp_path):
         assert pybullet.getNumBodies(physicsClientId=c) == 2
     finally:
         pybullet.disconnect(physicsClientId=c)
+
+
+@pytest.mark.parametrize("name", ["tool_hammer_220", "mug_classic_090", "duck_vhacd.urdf"])
+def test_object_com_is_where_pybullet_puts_the_centre_of_mass(name):
+    """``object_com`` (object frame) turned by the load yaw lands on PyBullet's base position
+    (which it reports at the centre of mass); a hammer's sits in its head half."""
+    spec = O.resolve_object(Path(pybullet_data.getDataPath()) / name if name.endswith(".urdf") else name)
+    com = O.object_com(spec)
+    c = _client_with_table((0.5, 0.5))
+    try:
+        xyz, yaw = (0.05, -0.02, TABLE_TOP_Z), 0.7
+        lo = O.load_object(c, spec, xyz, yaw=yaw)
+        p_com = np.array(pybullet.getBasePositionAndOrientation(lo.body_id, physicsClientId=c)[0])
+        Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        np.testing.assert_allclose(p_com, np.array(xyz) + Rz @ com, atol=1e-6)
+    finally:
+        pybullet.disconnect(physicsClientId=c)
+    if name == "tool_hammer_220":
+        assert com[0] > 0.02, f"hammer centre of mass {com} should sit toward the head (+x)"

@@ -28,7 +28,7 @@ two yaws 180° apart are both scored.
 attention), for each candidate transformed into the arm-base frame by the current base pose::
 
     score = reach · (w_quality·quality + w_top·top + w_clear·clearance + w_near·nearness
-                     + w_turn·turn + profile)
+                     + w_turn·turn + w_com·com + profile)
 
 - ``reach`` ∈ {0, 1}: an approach axis tilted at most ``max_back_tilt`` back toward the robot,
   and DLS IK (``controllers.DLSArmIK``, λ = 0.05) reaches both the grasp and
@@ -43,6 +43,9 @@ attention), for each candidate transformed into the arm-base frame by the curren
 - ``nearness`` = exp(−‖p_grasp − p_ee‖ / 0.3): shorter arm motions;
 - ``turn`` = exp(−θ / 1 rad), θ the largest roll/pitch/yaw change from the commanded
   orientation to the candidate's: the goal turns at most 0.06 rad per step and angle;
+- ``com`` = exp(−d / 5 cm), d the horizontal distance from the pinch point to the object's
+  centre of mass: a hammer pinched at the end of its handle (14 cm from the centre of mass,
+  which sits in the head) turned out of the jaws 3 cm into the lift;
 - plus the object's execution profile (``devigrasp.grasp_profiles``): ``tilt_weight ·
   tilt_score(−approach·z)`` and −1 for a candidate that breaks the profile's geometry (a box
   pinched too shallow for the closing jaw's tip, a cap pinched too near its top), so such
@@ -113,6 +116,9 @@ class ClassicalConfig:
     standoff_tolerance: float = 0.04
     edge_clearance: float = 0.12
     """[m] closest the arm base comes to the table's face (front feet ~8 cm off it)."""
+    edge_tolerance: float = 0.015
+    """[m] how near ``edge_clearance`` a re-approach stops when the table holds it back.
+    Always (not only after an unreachable plan) it lost 2 mugs of 33 and won a hammer."""
     edge_band: tuple = (0.01, 0.10)
     """[m] below the object's base height: where the table's face is looked for."""
     heading_tolerance: float = 0.08
@@ -183,6 +189,9 @@ class ClassicalConfig:
     """The hand turns at most 0.06 rad per step: a candidate rolled 180° about its approach
     axis (the one-moving-jaw gripper's fixed jaw on the other side) costs 52 steps of turning,
     more than ``max_reach_steps`` (seen on balls, whose candidates come at every roll)."""
+    w_com: float = 0.4
+    com_scale: float = 0.05
+    """[m] the ``com`` term halves every ~3.5 cm of pinch-to-centre-of-mass distance."""
 
 
 class ClassicalGraspPolicy:
@@ -210,12 +219,18 @@ class ClassicalGraspPolicy:
         self.log: list[str] = []
 
     # -- episode ---------------------------------------------------------------------------
-    def reset(self, obs: StepObservation, grasps, object_size) -> None:
-        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame."""
+    def reset(self, obs: StepObservation, grasps, object_size, com=None) -> None:
+        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame; ``com``: the
+        object's centre of mass in that frame (``devigrasp.world.objects.object_com``; None:
+        the footprint's centre)."""
         if self.estimator is not None:
             self.estimator.reset()
         self.grasps = grasps
         self.size = np.asarray(object_size, float)
+        com = np.zeros(3) if com is None else np.asarray(com, float).reshape(3)
+        # horizontal pinch-to-centre-of-mass distance of every candidate (the lever the
+        # object's weight turns the grasp with)
+        self._com_term = np.exp(-np.linalg.norm(grasps.poses[:, :2, 3] - com[:2], axis=1) / self.cfg.com_scale)
         self.phase = Phase.APPROACH
         self._resume = Phase.APPROACH
         self._plan = None
@@ -467,7 +482,8 @@ class ClassicalGraspPolicy:
                 near = math.exp(-np.linalg.norm(T_gp[:3, 3] - ee) / 0.3)
                 turn = math.exp(-_rpy_travel(goal_rpy, T_gp[:3, :3]) / 1.0)
                 score = (self.cfg.w_quality * float(self.grasps.scores[i]) + self.cfg.w_top * top
-                         + self.cfg.w_clear * clear + self.cfg.w_near * near + self.cfg.w_turn * turn)
+                         + self.cfg.w_clear * clear + self.cfg.w_near * near + self.cfg.w_turn * turn
+                         + self.cfg.w_com * float(self._com_term[i]))
                 score += prof.tilt_weight * prof.tilt_score(-approach[2]) - (0.0 if feasible else 1.0)
                 if best is not None and score <= best[0]:
                     continue
@@ -690,15 +706,21 @@ class ClassicalGraspPolicy:
             bearing = math.atan2(p[1], p[0])
             err = dist - cfg.standoff
             edge = self._edge_distance(obs)
-            if edge is not None:
+            tol = cfg.standoff_tolerance
+            if edge is not None and edge - cfg.edge_clearance < err:
                 # never closer than the table's face allows (the front feet stand under the
                 # arm base: closer and they kick the table)
-                err = min(err, edge - cfg.edge_clearance)
+                err = edge - cfg.edge_clearance
+                if self._unreachable:
+                    # nothing was in reach from where the base stopped: close the last
+                    # centimetres to the table (with the standoff tolerance the re-approach
+                    # stopped where it stood and re-planned in a loop)
+                    tol = cfg.edge_tolerance
             v = float(np.clip(cfg.k_v * err, -ACTION_SCALE[7], ACTION_SCALE[7]))
             if abs(bearing) > 0.4:
                 v = min(v, 0.05)
             omega = float(np.clip(cfg.k_omega * bearing, -ACTION_SCALE[8], ACTION_SCALE[8]))
-            if (abs(err) < cfg.standoff_tolerance or err < 0) and abs(bearing) < cfg.heading_tolerance:
+            if (abs(err) < tol or err < 0) and abs(bearing) < cfg.heading_tolerance:
                 self.phase, self._counter = Phase.ALIGN, 0
                 where = f", table face {edge:.2f} m" if edge is not None else ""
                 self.log.append(f"{obs.step}: at standoff ({dist:.2f} m{where}): align")

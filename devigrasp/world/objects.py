@@ -558,6 +558,14 @@ def object_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
     return _parse_obj((folder / "mesh.obj").read_text())
 
 
+def object_com(spec: ObjectSpec) -> np.ndarray:
+    """The object's centre of mass [m] in its object frame (uniform density over the solid for
+    library objects and user meshes; a user URDF's own inertial frames)."""
+    if spec.recipe.get("kind") == "user_urdf":
+        return np.array(spec.recipe["base_in_object"][0], dtype=float)
+    return np.array(_entry(spec)[1]["com"], dtype=float)
+
+
 # ---------------------------------------------------------------------------------- user URDF
 
 
