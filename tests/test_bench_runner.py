@@ -212,12 +212,25 @@ def test_missing_episode_function_is_a_clear_error_before_anything_runs(tmp_path
 # ----------------------------------------------------------------------------- flags + CLI
 
 
+def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monkeypatch):
+    """No --checkpoint: ``assets/models/<policy>.pt`` when it exists, else the clear error that
+    lists what is shipped."""
+    import devigrasp.bench.runner as runner
+
+    monkeypatch.setattr(runner, "MODELS_DIR", tmp_path)
+    (tmp_path / "student.pt").write_bytes(b"x")
+    cfg = config(policies="thm,student")
+    assert cfg.checkpoints == {"student": str(tmp_path / "student.pt")}
+    with pytest.raises(BenchConfigError, match="shipped checkpoints in .*: student"):
+        config(policies="teacher")
+
+
 @pytest.mark.parametrize("flags, expected", [
     (["--policy", "vbc"], "valid policies: oracle, raw, ema, kalman, thm, teacher, student"),
     (["--level", "extreme"], "valid levels: none, easy, medium, difficult, hard"),
     (["--terrain", "moon"], "valid terrains: flat, rough, slope, stairs"),
     (["--objects", "/no/such/objects"], "valid: seen, unseen, a .urdf/.obj/.stl file"),
-    (["--policy", "student"], "needs --checkpoint"),
+    (["--policy", "student-noga"], "needs --checkpoint"),
     (["--policy", "student-noga", "--checkpoint", "/no/such.pt"], "checkpoint of 'student-noga' not found"),
     (["--seeds", "x"], "seeds must be integers"),
 ])

@@ -65,6 +65,7 @@ from .spec import (
     valid_levels,
     valid_terrains,
 )
+from ..paths import ASSETS_DIR
 from .store import ResultStore, update_run_json
 
 RAY_HINT = 'Ray is not installed; install the extra with: pip install -e ".[ray]"'
@@ -81,6 +82,22 @@ def _names(value: str | Iterable[str], what: str) -> tuple[str, ...]:
         raise BenchConfigError(f"no {what} given")
     return out
 
+
+
+MODELS_DIR = ASSETS_DIR / "models"
+"""Trained checkpoints shipped with the repository (``<policy>.pt`` + ``<policy>.json``, and
+``README.md`` with the commands that made them and their measured figures)."""
+
+
+def shipped_models() -> list[str]:
+    """Names of the learned policies with a shipped checkpoint (``teacher``, ``student``…)."""
+    return sorted(p.stem for p in MODELS_DIR.glob("*.pt")) if MODELS_DIR.is_dir() else []
+
+
+def shipped_checkpoint(policy: str) -> Path | None:
+    """The shipped checkpoint of ``policy`` (``assets/models/<policy>.pt``), or None."""
+    path = MODELS_DIR / f"{policy}.pt"
+    return path if path.is_file() else None
 
 @dataclass(frozen=True)
 class BenchConfig:
@@ -134,9 +151,12 @@ class BenchConfig:
                                        f"run; learned policies here: {', '.join(learned) or 'none'}")
         for policy in self.policies:
             if is_learned(policy):
+                if policy not in checkpoints and shipped_checkpoint(policy) is not None:
+                    checkpoints[policy] = str(shipped_checkpoint(policy))
                 if policy not in checkpoints:
                     raise BenchConfigError(f"policy {policy!r} is learned and needs --checkpoint PATH "
-                                           f"(or --checkpoint {policy}=PATH)")
+                                           f"(or --checkpoint {policy}=PATH); shipped checkpoints "
+                                           f"in {MODELS_DIR}: {', '.join(shipped_models()) or 'none'}")
                 if not Path(checkpoints[policy]).exists():
                     raise BenchConfigError(f"checkpoint of {policy!r} not found: {checkpoints[policy]}")
         put("checkpoints", checkpoints)

@@ -130,6 +130,10 @@ class ClassicalConfig:
     pregrasp_offset_min: float = 0.065
     """[m] the back-off used when ``pregrasp_offset`` is out of reach (the open jaws' tips
     still clear a ball's top by ~3 cm)."""
+    pregrasp_offset_last: float = 0.035
+    """[m] the last resort: a top-down pre-grasp above a box 0.54 m out, 2 cm above the table
+    top, is out of the Z1's reach at 6.5 cm (joint 4 binds) and within it at 3.5 cm; the
+    jaws, opened ~4 cm wider than the object, still straddle it."""
     position_tolerance: float = 0.008
     """[m] the arm has reached a waypoint when the measured EE is this close."""
     rotation_tolerance: float = 0.12
@@ -492,7 +496,7 @@ class ClassicalGraspPolicy:
                     continue
                 # the full back-off first; a shorter one where the full one is out of reach
                 # (a top-down pre-grasp above a high table: the arm cannot point down there)
-                for off in (self.cfg.pregrasp_offset, self.cfg.pregrasp_offset_min):
+                for off in (self.cfg.pregrasp_offset, self.cfg.pregrasp_offset_min, self.cfg.pregrasp_offset_last):
                     pre = T_gp.copy()
                     pre[:3, 3] -= off * approach
                     if self._reach(pre, q) is not None:
