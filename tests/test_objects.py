@@ -36,10 +36,14 @@ def _private_cache(tmp_path_factory):
 
 
 def _client_with_table(half_xy=(1.5, 1.5)) -> int:
-    """DIRECT client at the project's physics settings (2 ms, 20 iterations) with a static table."""
+    """DIRECT client at the project's physics settings (2 ms, ``WorldConfig``'s solver
+    iterations) with a static table."""
     c = pybullet.connect(pybullet.DIRECT)
     pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
-    pybullet.setPhysicsEngineParameter(fixedTimeStep=0.002, numSolverIterations=20, physicsClientId=c)
+    from devigrasp.world import WorldConfig
+
+    pybullet.setPhysicsEngineParameter(fixedTimeStep=0.002, numSolverIterations=WorldConfig().solver_iterations,
+                                       physicsClientId=c)
     pybullet.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
     pybullet.loadURDF("plane.urdf", physicsClientId=c)
     half = [*half_xy, TABLE_TOP_Z / 2]

@@ -49,7 +49,11 @@ class WorldConfig:
     """A library object name or a path to a user ``.urdf`` / ``.obj`` / ``.stl``."""
     control_dt: float = 0.01
     substeps: int = 5
-    solver_iterations: int = 20
+    solver_iterations: int = 40
+    """PyBullet's ``numSolverIterations``. 20 passed every locomotion and fixed-base grasp case
+    (ROBOT-NOTES), but a jaw closing with 4 N·m on a bottle's 2–3 cm neck sank 1–2 cm into its
+    hull (aperture 0.06 rad where 0.3 holds it) and the contact flung the bottle on the lift;
+    at 40 it does not. Oracle, 33 episodes: 23 → 25 (bottles 1/5 → 3/5), physics +13 %."""
     table_size: tuple[float, float] = (0.6, 1.0)
     """Table top (depth along x, width along y)."""
     table_base_height: float = 0.25
