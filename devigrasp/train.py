@@ -335,7 +335,10 @@ class Worker:
 def _worker_main(conn, cfg_dict: dict, worker_id: int) -> None:
     w = Worker(TrainConfig.from_dict(cfg_dict), worker_id)
     while True:
-        msg = conn.recv()
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            break  # the parent is gone (it exited or was interrupted): nothing left to serve
         if msg is None:
             break
         name, kwargs = msg
