@@ -418,3 +418,23 @@ def test_importing_learning_does_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], check=False, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("name", ["teacher", "student"])
+def test_shipped_checkpoints_load_and_act(name):
+    """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
+    its JSON names the command that made it, and it returns a bounded 9-D action."""
+    from devigrasp.bench.runner import shipped_checkpoint
+    from learning.policies import load_policy
+
+    path = shipped_checkpoint(name)
+    assert path is not None, f"assets/models/{name}.pt is not shipped"
+    pol = load_policy(name, str(path))
+    doc = json.loads(path.with_suffix(".json").read_text())
+    assert doc["kind"] == name and doc["meta"]["command"].startswith(f"devigrasp train {name} ")
+    P = np.eye(4)
+    grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
+    pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))
+    for t in range(3):
+        a = pol.act(_dummy_obs(t))
+        assert a.shape == (9,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
