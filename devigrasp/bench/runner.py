@@ -43,6 +43,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
+from ..paths import ASSETS_DIR
 from .metrics import summarize
 from .spec import (
     DEFAULT_EPISODE_FN,
@@ -65,7 +66,6 @@ from .spec import (
     valid_levels,
     valid_terrains,
 )
-from ..paths import ASSETS_DIR
 from .store import ResultStore, update_run_json
 
 RAY_HINT = 'Ray is not installed; install the extra with: pip install -e ".[ray]"'
@@ -83,7 +83,6 @@ def _names(value: str | Iterable[str], what: str) -> tuple[str, ...]:
     return out
 
 
-
 MODELS_DIR = ASSETS_DIR / "models"
 """Trained checkpoints shipped with the repository (``<policy>.pt`` + ``<policy>.json``, and
 ``README.md`` with the commands that made them and their measured figures)."""
@@ -98,6 +97,7 @@ def shipped_checkpoint(policy: str) -> Path | None:
     """The shipped checkpoint of ``policy`` (``assets/models/<policy>.pt``), or None."""
     path = MODELS_DIR / f"{policy}.pt"
     return path if path.is_file() else None
+
 
 @dataclass(frozen=True)
 class BenchConfig:
@@ -151,8 +151,9 @@ class BenchConfig:
                                        f"run; learned policies here: {', '.join(learned) or 'none'}")
         for policy in self.policies:
             if is_learned(policy):
-                if policy not in checkpoints and shipped_checkpoint(policy) is not None:
-                    checkpoints[policy] = str(shipped_checkpoint(policy))
+                shipped = shipped_checkpoint(policy)
+                if policy not in checkpoints and shipped is not None:
+                    checkpoints[policy] = str(shipped)
                 if policy not in checkpoints:
                     raise BenchConfigError(f"policy {policy!r} is learned and needs --checkpoint PATH "
                                            f"(or --checkpoint {policy}=PATH); shipped checkpoints "
