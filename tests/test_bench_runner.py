@@ -291,3 +291,19 @@ def test_ray_tasks_give_the_serial_records(tmp_path):
     run_bench(cfg, tmp_path / "serial", quiet=True, report=False)
     assert comparable(read_records(tmp_path / "ray")) == comparable(read_records(tmp_path / "serial"))
     assert sum(r["error"] for r in read_records(tmp_path / "ray-fail")) == 4  # index 3, 2 levels × 2 seeds
+
+
+def test_learned_policies_without_torch_fail_before_any_episode(tmp_path, monkeypatch):
+    """The real episode function needs torch for teacher/student: without it the run stops at
+    the boundary (an errored record would count as done and poison a resume)."""
+    import importlib.util
+
+    import devigrasp.bench.runner as runner
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
+    monkeypatch.setattr(runner, "MODELS_DIR", tmp_path)
+    (tmp_path / "teacher.pt").write_bytes(b"x")
+    with pytest.raises(BenchConfigError, match=r"teacher needs torch.*\.\[learn\]"):
+        BenchConfig(policies="oracle,teacher", levels="none")
+    BenchConfig(policies="oracle", levels="none")  # classical policies do not

@@ -28,6 +28,7 @@ Scripts that call ``run_bench`` with workers must guard their entry point with
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import multiprocessing as mp
 import os
@@ -161,6 +162,11 @@ class BenchConfig:
                 if not Path(checkpoints[policy]).exists():
                     raise BenchConfigError(f"checkpoint of {policy!r} not found: {checkpoints[policy]}")
         put("checkpoints", checkpoints)
+        learned = [p for p in self.policies if is_learned(p)]
+        if learned and self.episode_fn == DEFAULT_EPISODE_FN and importlib.util.find_spec("torch") is None:
+            # fail here, before any episode: an errored record would count as done on resume
+            verb = "needs" if len(learned) == 1 else "need"
+            raise BenchConfigError(f"{', '.join(learned)} {verb} torch, which is not installed: pip install -e '.[learn]'")
         if ":" not in self.episode_fn:
             raise BenchConfigError(f"episode_fn must be 'module:function', got {self.episode_fn!r}")
 
