@@ -145,24 +145,22 @@ class BenchConfig:
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise BenchConfigError(f"{name} must be an integer ≥ {low}, got {value!r}")
         checkpoints = {str(k): str(Path(v).expanduser().resolve()) for k, v in dict(self.checkpoints).items()}
+        learned = [p for p in self.policies if is_learned(p)]
         for policy in checkpoints:
-            if policy not in self.policies or not is_learned(policy):
-                learned = [p for p in self.policies if is_learned(p)]
+            if policy not in learned:
                 raise BenchConfigError(f"--checkpoint given for {policy!r}, which is not a learned policy of this "
                                        f"run; learned policies here: {', '.join(learned) or 'none'}")
-        for policy in self.policies:
-            if is_learned(policy):
-                shipped = shipped_checkpoint(policy)
-                if policy not in checkpoints and shipped is not None:
-                    checkpoints[policy] = str(shipped)
-                if policy not in checkpoints:
-                    raise BenchConfigError(f"policy {policy!r} is learned and needs --checkpoint PATH "
-                                           f"(or --checkpoint {policy}=PATH); shipped checkpoints "
-                                           f"in {MODELS_DIR}: {', '.join(shipped_models()) or 'none'}")
-                if not Path(checkpoints[policy]).exists():
-                    raise BenchConfigError(f"checkpoint of {policy!r} not found: {checkpoints[policy]}")
+        for policy in learned:
+            shipped = shipped_checkpoint(policy)
+            if policy not in checkpoints and shipped is not None:
+                checkpoints[policy] = str(shipped)
+            if policy not in checkpoints:
+                raise BenchConfigError(f"policy {policy!r} is learned and needs --checkpoint PATH "
+                                       f"(or --checkpoint {policy}=PATH); shipped checkpoints "
+                                       f"in {MODELS_DIR}: {', '.join(shipped_models()) or 'none'}")
+            if not Path(checkpoints[policy]).exists():
+                raise BenchConfigError(f"checkpoint of {policy!r} not found: {checkpoints[policy]}")
         put("checkpoints", checkpoints)
-        learned = [p for p in self.policies if is_learned(p)]
         if learned and self.episode_fn == DEFAULT_EPISODE_FN and importlib.util.find_spec("torch") is None:
             # fail here, before any episode: an errored record would count as done on resume
             verb = "needs" if len(learned) == 1 else "need"
