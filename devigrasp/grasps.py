@@ -925,7 +925,7 @@ def object_key(spec: O.ObjectSpec) -> str:
 
 def cache_key(spec: O.ObjectSpec, seed: int = DEFAULT_SEED, params: GraspParams | None = None) -> str:
     """Key of a cached grasp file: object, sampler version, gripper geometry, seed and settings."""
-    blob = json.dumps({"object": object_key(spec), "sampler": SAMPLER_VERSION, "robot": R.PREPARE_VERSION,
+    blob = json.dumps({"object": object_key(spec), "sampler": SAMPLER_VERSION, "robot": R.GRIPPER_COLLISION_VERSION,
                        "seed": int(seed), "settings": dataclasses.asdict(params or GraspParams())}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 

@@ -13,7 +13,8 @@ ROBOT-NOTES measured as traps of the original:
 - the two gripper STLs (~66 k triangles, collided by PyBullet as their convex hulls, which
   fills the gap between the jaws with a 24° wedge) are split into x-slabs, each slab into
   z-clusters, and each cluster convex-hulled as its own ``<collision>``; thin box pads sit on
-  both inner jaw faces; the same hulls serve as low-poly visuals;
+  both inner jaw faces; the visuals are the same construction with 4 cm slabs
+  (``VISUAL_SLAB``: the wrist camera renders them over most of its frame);
 - a ``grasp_point`` frame is added where the jaws pinch a 40 mm object (see
   ``RobotDescription.grasp_point_for_width`` for other widths);
 - every joint's damping and friction is set to 0 (the Z1's 1.0 diverges at >= 1 ms steps);
@@ -37,8 +38,16 @@ import numpy as np
 
 from .paths import cache_dir
 
-PREPARE_VERSION = 5
+PREPARE_VERSION = 6
 """Bump when ``prepare_urdf`` changes what it writes (invalidates the cache)."""
+GRIPPER_COLLISION_VERSION = 5
+"""Bump when the gripper's *collision* geometry changes: grasp sets are keyed on it (a change
+of visuals only, as in ``PREPARE_VERSION`` 6, leaves the shipped grasp sets valid)."""
+VISUAL_SLAB = 0.04
+"""[m] x-slab length of the gripper's visual hulls. The wrist camera looks down the jaws'
+x-slabs, so the renderer pays for every slab's triangles over most of the frame: the 1 cm
+collision slabs (~1,600 faces) made a 96×54 wrist frame 4.4 ms, 4 cm slabs (~470 faces) 2.2 ms,
+with the jaws' silhouette in that frame 0.538 against 0.543 of its pixels."""
 
 URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/b1_description/urdf/b1-z1.urdf"
 
@@ -357,19 +366,26 @@ def _slab_hulls(mesh_path: Path, slab: float, gap: float, seed: int = 0):
     return hulls
 
 
-def _gripper_pieces(share_root: Path, out_dir: Path) -> dict[str, list[Path]]:
+def _gripper_pieces(share_root: Path, out_dir: Path) -> dict[str, tuple[list[Path], Path]]:
+    """Per gripper link: its convex collision hulls (1 cm x-slabs) and one visual mesh (the
+    same construction at ``VISUAL_SLAB``, concatenated)."""
+    import trimesh
+
     coll = share_root / "example-robot-data" / "robots" / "z1_description" / "meshes" / "collision"
-    pieces: dict[str, list[Path]] = {}
+    pieces: dict[str, tuple[list[Path], Path]] = {}
     for link, stl in ((GRIPPER_STATOR_LINK, "z1_GripperStator.STL"), (GRIPPER_MOVER_LINK, "z1_GripperMover.STL")):
         src = coll / stl
         if not src.is_file():
             raise RobotModelError(f"gripper collision mesh missing: {src}")
+        hulls = _slab_hulls(src, slab=0.01, gap=0.004)
         paths = []
-        for i, hull in enumerate(_slab_hulls(src, slab=0.01, gap=0.004)):
+        for i, hull in enumerate(hulls):
             p = out_dir / f"{link}_hull{i:02d}.obj"
             hull.export(p)
             paths.append(p)
-        pieces[link] = paths
+        visual = out_dir / f"{link}_visual.obj"
+        trimesh.util.concatenate(_slab_hulls(src, slab=VISUAL_SLAB, gap=0.004)).export(visual)
+        pieces[link] = (paths, visual)
     return pieces
 
 
@@ -447,10 +463,10 @@ def prepare_urdf(source: Path | None = None, out_dir: Path | None = None) -> Pat
     for name, (xyz, rpy, radius, length) in _EXTRA_VISUALS.items():
         _add_cylinder_visual(links[name], xyz, rpy, radius, length)
     pieces = _gripper_pieces(share_root, out_dir)
-    for link_name, paths in pieces.items():
+    for link_name, (paths, visual) in pieces.items():
         link = links[link_name]
-        for p in paths:
-            for tag in ("collision", "visual"):
+        for tag, files in (("collision", paths), ("visual", [visual])):
+            for p in files:
                 el = ET.SubElement(link, tag)
                 ET.SubElement(el, "origin", xyz="0 0 0", rpy="0 0 0")
                 geo = ET.SubElement(el, "geometry")

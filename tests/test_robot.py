@@ -58,6 +58,19 @@ def test_no_dae_visuals_and_low_poly_gripper(robot_description):
 
     faces = sum(len(trimesh.load(m, force="mesh").faces) for m in set(meshes))
     assert faces < 4000, f"gripper meshes should be low-poly, have {faces} faces"
+    # The rendered jaws: one coarse mesh per jaw (the wrist camera pays for every triangle),
+    # covering the same space as the fine collision hulls it stands for.
+    links = {link.get("name"): link for link in root.findall("link")}
+    for name in ("gripperStator", "gripperMover"):
+        vis = [m.get("filename") for v in links[name].findall("visual") for m in v.iter("mesh")]
+        col = [m.get("filename") for c in links[name].findall("collision") for m in c.iter("mesh")]
+        assert len(vis) == 1 and len(col) > 5 and vis[0] not in col
+        visual = trimesh.load(vis[0], force="mesh")
+        assert len(visual.faces) < 400
+        hulls = [trimesh.load(c, force="mesh") for c in col]
+        lo = np.min([h.bounds[0] for h in hulls], axis=0)
+        hi = np.max([h.bounds[1] for h in hulls], axis=0)
+        np.testing.assert_allclose(visual.bounds, [lo, hi], atol=1e-3)
 
 
 def test_jaws_leave_a_gap_when_open(robot_description):
