@@ -16,7 +16,10 @@ to [-1, 1] (``ACTION_SCALE`` maps it back):
 - ``v`` ≤ 0.22 m/s forward and ``ω`` ≤ 0.6 rad/s yaw rate go to the gait.
 
 Success (DESIGN §4): the object is more than 0.35 m above its initial height, the
-end-effector within 0.1 m of it, for 25 consecutive steps. Failure ends with a recorded
+end-effector (``grasp_point``) within 0.1 m of it, for 25 consecutive steps. "Of it" is the
+distance to the object's collision geometry (``World.distance_to_object``), not to its
+bounding-box centre: a 25 cm bottle held by its neck has its centre 11 cm from the hand, and
+until 2026-12-14 such an episode, the bottle 0.43 m up for 70 steps, counted as a timeout. Failure ends with a recorded
 reason: ``timeout`` (150 steps), ``tilt`` (|roll| or |pitch| > 0.8 rad), ``trunk_low`` (trunk
 under 0.25 m above the terrain under the hips), ``object_fell`` (object more than 0.1 m below
 the table top), ``controller`` (20 failed controller ticks in a row).
@@ -322,8 +325,8 @@ class GraspTask:
         success = False
         if reason is None:
             lifted = obs.object_pose_world[2, 3] - self._obj_z0 > self.config.lift_height
-            centre = obs.object_pose_world[:3, 3] + obs.object_pose_world[:3, 2] * (self.object_spec.size[2] / 2)
-            near = np.linalg.norm(self.ee_world()[:3, 3] - centre) < self.config.success_ee_distance
+            d = self.world.distance_to_object(self.ee_world()[:3, 3], self.config.success_ee_distance)
+            near = d < self.config.success_ee_distance
             self._hold = self._hold + 1 if (lifted and near) else 0
             success = self._hold >= self.config.hold_steps
         truncated = reason is None and not success and self.step_index >= self.config.max_steps

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -87,3 +89,20 @@ def test_bad_names_list_the_valid_choices():
         world.reset(0)
     with pytest.raises(ValueError, match="seed"):
         World().reset(-1)
+
+
+def test_distance_to_object_measures_to_its_surface_not_its_centre(flat_world):
+    """The success check's "end-effector within 0.1 m of the object": a point 5 cm above a
+    25 cm bottle is 5 cm from it (17.5 cm from its bounding-box centre)."""
+    flat_world.reset(0, object_name="bottle_oval_250")
+    pos, _ = flat_world.object_pose()
+    height = flat_world.object.spec.size[2]
+    above = np.array(pos) + [0.0, 0.0, height + 0.05]
+    assert flat_world.distance_to_object(above) == pytest.approx(0.05, abs=0.004)
+    inside = np.array(pos) + [0.0, 0.0, 0.5 * height]
+    assert flat_world.distance_to_object(inside) == 0.0
+    assert flat_world.distance_to_object(np.array(pos) + [0.0, 0.0, 1.0], max_distance=0.1) == math.inf
+    flat_world.reset(1, object_name="box_cube_050")  # the probe survives a rebuild of the engine
+    pos, _ = flat_world.object_pose()
+    assert flat_world.distance_to_object(np.array(pos) + [0.0, 0.0, flat_world.object.spec.size[2] + 0.03]) \
+        == pytest.approx(0.03, abs=0.004)

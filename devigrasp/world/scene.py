@@ -132,6 +132,7 @@ class World:
         identical engine state."""
         c = self.client
         pb.resetSimulation(physicsClientId=c)
+        self._probe = (None, None)  # distance_to_object's probe shape went with the old engine
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.control_dt, numSubSteps=self.config.substeps,
@@ -334,6 +335,21 @@ class World:
             span = float(np.linalg.norm(table[:2] - base[:2]))
             eye = [mid[0] - 0.3, mid[1] - (1.4 + 0.9 * span), max(base[2], table[2]) + 0.6 + 0.35 * span]
         return cams.render_overview(self.client, eye, target, width, height)
+
+    def distance_to_object(self, point_world, max_distance: float = 1.0) -> float:
+        """[m] from a world point to the target object's collision geometry (0 inside a piece,
+        ``inf`` when farther than ``max_distance``): a 1 mm probe sphere against each of the
+        object's shapes (``getClosestPoints`` with a shape, no body added)."""
+        if self.object is None:
+            return math.inf
+        c = self.client
+        if getattr(self, "_probe", (None, None))[0] != c:
+            self._probe = (c, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=c))
+        pts = pb.getClosestPoints(self.object.body_id, -1, float(max_distance), collisionShapeB=self._probe[1],
+                                  collisionShapePositionB=[float(x) for x in point_world[:3]], physicsClientId=c)
+        if not pts:
+            return math.inf
+        return max(0.0, min(p[8] for p in pts) + 0.001)
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position of the object frame origin (bottom centre) and its (x, y, z, w) quaternion."""
