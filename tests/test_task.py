@@ -105,6 +105,41 @@ def test_lost_target_makes_the_policy_stop(task):
     assert last[6] >= 0, "the gripper stays open"
 
 
+def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
+    """Lost in the pre-grasp (the hand hides the object from both cameras): the hand first
+    stands still, then goes back to the pose that looks at the last estimate (never toward the
+    grasp), the base never moves and the gripper stays open; the plan restarts at the pre-grasp."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+    from devigrasp.task import denormalize_action
+
+    obs = task.reset(5)
+    pol = ClassicalGraspPolicy("thm")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    for _ in range(80):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            break
+    assert pol.phase == Phase.PREGRASP, pol.log
+    for view in obs.views.values():
+        view.mask[:] = False
+    n_age, n_hold = pol.cfg.max_estimate_age, pol.cfg.lost_hold_steps
+    moves = []
+    for _ in range(n_age + n_hold + 4):
+        a = pol.act(obs)
+        assert a[7] == 0 and a[8] == 0 and a[6] >= 0
+        moves.append((pol.phase, denormalize_action(a)[:3]))
+    lost = [u for ph, u in moves if ph == Phase.WAIT]
+    assert len(lost) >= n_hold + 2
+    assert all(np.allclose(u, 0) for u in lost[:n_hold]), "first it stops"
+    look = pol._ready_pose(obs)
+    T_look = np.linalg.inv(obs.arm_base_world) @ look
+    u = lost[-1]
+    assert np.linalg.norm(u) > 0, "then it moves"
+    assert np.linalg.norm(obs.ee_goal[:3] + u - T_look[:3, 3]) < np.linalg.norm(obs.ee_goal[:3] - T_look[:3, 3])
+    assert pol._resume == Phase.PREGRASP and any("back off to look" in m for m in pol.log)
+
+
 def test_check_env_passes():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env

@@ -138,6 +138,10 @@ class ClassicalConfig:
     """[m] the arm has reached a waypoint when the measured EE is this close."""
     rotation_tolerance: float = 0.12
     """[rad]"""
+    lost_hold_steps: int = 6
+    """Steps the hand stands still when the target is lost near the object, before it backs
+    off to look (thm at difficult: 2 of the 10 failures of the 30 benchmark episodes waited
+    there to the timeout, the target hidden by the hand)."""
     converge_window: int = 5
     converge_std: float = 0.006
     """[m] ALIGN waits (standing) until the object estimate's std over the last
@@ -686,7 +690,17 @@ class ClassicalGraspPolicy:
                 self.phase = Phase.WAIT
                 self.log.append(f"{obs.step}: target lost in {self._resume.value}: stop and wait")
             if self._resume in (Phase.PREGRASP, Phase.GRASP):
-                return normalize_action(np.array([0, 0, 0, 0, 0, 0, self._open_command(), 0.0, 0.0]))
+                self._lost_steps += 1
+                if self._lost_steps <= cfg.lost_hold_steps:
+                    return normalize_action(np.array([0, 0, 0, 0, 0, 0, self._open_command(), 0.0, 0.0]))
+                # still lost: the hand over the object hides it from the forward camera and its
+                # jaws fill the wrist view. Back off to the pose that looks at the last estimate
+                # (away from the object, not toward a stale grasp) and start over from the
+                # pre-grasp once the target is back.
+                if self._lost_steps == cfg.lost_hold_steps + 1:
+                    self.log.append(f"{obs.step}: still lost: back off to look")
+                self._resume, self._phase_steps = Phase.PREGRASP, 0
+                return self._toward(obs, self._ready_pose(obs), self._open_command())
             # base stopped; the wrist camera keeps looking where the target was last seen.
             # Never seen at all (a high table's object above the forward camera's view): the
             # wrist camera looks straight ahead, and after a few steps the base backs off
