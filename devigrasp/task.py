@@ -19,10 +19,11 @@ Success (DESIGN §4): the object is more than 0.35 m above its initial height, t
 end-effector (``grasp_point``) within 0.1 m of it, for 25 consecutive steps. "Of it" is the
 distance to the object's collision geometry (``World.distance_to_object``), not to its
 bounding-box centre: a 25 cm bottle held by its neck has its centre 11 cm from the hand, and
-until 2026-12-14 such an episode, the bottle 0.43 m up for 70 steps, counted as a timeout. Failure ends with a recorded
-reason: ``timeout`` (150 steps), ``tilt`` (|roll| or |pitch| > 0.8 rad), ``trunk_low`` (trunk
-under 0.25 m above the terrain under the hips), ``object_fell`` (object more than 0.1 m below
-the table top), ``controller`` (20 failed controller ticks in a row).
+until 2026-12-14 such an episode, the bottle 0.43 m up for 70 steps, counted as a timeout.
+Failure ends with a recorded reason: ``timeout`` (150 steps), ``tilt`` (|roll| or |pitch|
+> 0.8 rad), ``trunk_low`` (trunk under 0.25 m above the terrain under the hips),
+``object_fell`` (object more than 0.1 m below the table top), ``controller`` (20 failed
+controller ticks in a row).
 
 Vision: each step both cameras render the target mask and depth, which the task degrades
 with ``perception.Degrader`` at the configured level (seeded by the episode seed, keyed by

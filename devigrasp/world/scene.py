@@ -343,7 +343,7 @@ class World:
         if self.object is None:
             return math.inf
         c = self.client
-        if getattr(self, "_probe", (None, None))[0] != c:
+        if self._probe[0] != c:
             self._probe = (c, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=c))
         pts = pb.getClosestPoints(self.object.body_id, -1, float(max_distance), collisionShapeB=self._probe[1],
                                   collisionShapePositionB=[float(x) for x in point_world[:3]], physicsClientId=c)
