@@ -337,18 +337,23 @@ def _low_poly_hull(points: np.ndarray):
         return trimesh.convex.convex_hull(points)
 
 
-def _slab_hulls(mesh_path: Path, slab: float, gap: float, seed: int = 0):
-    """Split a gripper STL into convex pieces: x-slabs, each split into z-clusters at gaps.
-
-    Returns a list of ``trimesh.Trimesh`` convex hulls (each a valid PyBullet convex shape).
-    Adjacent slabs overlap by 0.5 mm so the union has no cracks.
-    """
+def _surface_points(mesh_path: Path, seed: int = 0) -> np.ndarray:
+    """A gripper STL's vertices and 40,000 points sampled on its surface (seeded)."""
     import trimesh
 
     mesh = trimesh.load(mesh_path, force="mesh")
     pts, _ = trimesh.sample.sample_surface(mesh, 40000, seed=seed)
-    pts = np.vstack([pts, mesh.vertices])
-    lo, hi = mesh.bounds[0, 0], mesh.bounds[1, 0]
+    return np.vstack([pts, mesh.vertices])
+
+
+def _slab_hulls(pts: np.ndarray, slab: float, gap: float):
+    """Split a gripper's surface points (``_surface_points``) into convex pieces: x-slabs, each
+    split into z-clusters at gaps.
+
+    Returns a list of ``trimesh.Trimesh`` convex hulls (each a valid PyBullet convex shape).
+    Adjacent slabs overlap by 0.5 mm so the union has no cracks.
+    """
+    lo, hi = pts[:, 0].min(), pts[:, 0].max()  # the vertices are among the points: the mesh's x bounds
     n = max(1, int(math.ceil((hi - lo) / slab)))
     edges = np.linspace(lo, hi, n + 1)
     hulls = []
@@ -377,14 +382,15 @@ def _gripper_pieces(share_root: Path, out_dir: Path) -> dict[str, tuple[list[Pat
         src = coll / stl
         if not src.is_file():
             raise RobotModelError(f"gripper collision mesh missing: {src}")
-        hulls = _slab_hulls(src, slab=0.01, gap=0.004)
+        pts = _surface_points(src)
+        hulls = _slab_hulls(pts, slab=0.01, gap=0.004)
         paths = []
         for i, hull in enumerate(hulls):
             p = out_dir / f"{link}_hull{i:02d}.obj"
             hull.export(p)
             paths.append(p)
         visual = out_dir / f"{link}_visual.obj"
-        trimesh.util.concatenate(_slab_hulls(src, slab=VISUAL_SLAB, gap=0.004)).export(visual)
+        trimesh.util.concatenate(_slab_hulls(pts, slab=VISUAL_SLAB, gap=0.004)).export(visual)
         pieces[link] = (paths, visual)
     return pieces
 
