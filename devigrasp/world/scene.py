@@ -53,7 +53,10 @@ class WorldConfig:
     """PyBullet's ``numSolverIterations``. 20 passed every locomotion and fixed-base grasp case
     (ROBOT-NOTES), but a jaw closing with 4 N·m on a bottle's 2–3 cm neck sank 1–2 cm into its
     hull (aperture 0.06 rad where 0.3 holds it) and the contact flung the bottle on the lift;
-    at 40 it does not. Oracle, 33 episodes: 23 → 25 (bottles 1/5 → 3/5), physics +13 %."""
+    at 40 it does not. Oracle, 33 episodes: 23 → 25 (bottles 1/5 → 3/5). With the 2 N·m grip of
+    2026-12-14, the 30 benchmark episodes: 20 → 24/30 (balls slip again), 30 → 27, 40 → 28.
+    On a quiet machine a walking step's physics costs the same at 20 and 40 (9.4 vs 9.5 ms):
+    the solver converges early there."""
     table_size: tuple[float, float] = (0.6, 1.0)
     """Table top (depth along x, width along y)."""
     table_base_height: float = 0.25
@@ -132,7 +135,7 @@ class World:
         identical engine state."""
         c = self.client
         pb.resetSimulation(physicsClientId=c)
-        self._probe = (None, None)  # distance_to_object's probe shape went with the old engine
+        self._probe = None  # distance_to_object's probe shape went with the old engine
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.control_dt, numSubSteps=self.config.substeps,
@@ -343,9 +346,9 @@ class World:
         if self.object is None:
             return math.inf
         c = self.client
-        if self._probe[0] != c:
-            self._probe = (c, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=c))
-        pts = pb.getClosestPoints(self.object.body_id, -1, float(max_distance), collisionShapeB=self._probe[1],
+        if self._probe is None:
+            self._probe = pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001, physicsClientId=c)
+        pts = pb.getClosestPoints(self.object.body_id, -1, float(max_distance), collisionShapeB=self._probe,
                                   collisionShapePositionB=[float(x) for x in point_world[:3]], physicsClientId=c)
         if not pts:
             return math.inf
