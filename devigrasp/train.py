@@ -32,6 +32,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import math
 import multiprocessing as mp
 import sys
@@ -105,6 +106,10 @@ class TrainConfig:
             raise ValueError("the teacher is labelled by the oracle")
         if self.dagger.iterations < 0 or self.dagger.episodes < 1 or self.ppo.iterations < 0:
             raise ValueError("iterations must be >= 0 and episodes >= 1")
+        if self.kind == "teacher" and self.model.get("head") == "pointer" and self.ppo.iterations:
+            raise ValueError("PPO fine-tuning of a pointer-head teacher is not implemented (its "
+                             "command is not the Gaussian's mean the PPO loss differentiates): "
+                             "set ppo.iterations to 0")
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
@@ -214,7 +219,7 @@ class Worker:
         recording the learner kind's features and the expert's label at every step."""
         import torch
 
-        from learning.features import StudentFeaturizer, TeacherFeaturizer
+        from learning.features import StudentFeaturizer, TeacherFeaturizer, pointer_offset
         from learning.policies import StudentPolicy, TeacherPolicy
 
         from .episode import get_task
@@ -240,18 +245,27 @@ class Worker:
             feat.reset(obs, grasps, size, obs.object_category)
         else:
             feat = StudentFeaturizer(window=model_cfg.get("window", 4), max_steps=cfg.max_steps)
+        # the classical expert also names the candidate it drives the hand to: the labels of a
+        # pointer-head teacher (learning.dagger.POINTER_KEYS)
+        pointer_labels = cfg.kind == "teacher" and hasattr(expert, "grasp_aim")
+        adopt = (pointer_labels and policy is not None and hasattr(expert, "adopt")
+                 and getattr(policy.net, "pointer_head", None) is not None)
         rng = np.random.default_rng([seed, 7])
         steps, result, n_expert = [], None, 0
         with torch.no_grad():
             for _ in range(cfg.max_steps):
                 f = feat(obs)
+                mine = None if policy is None else np.asarray(policy.act(obs), np.float32)
+                if adopt and policy.last_pointer is not None:
+                    # the expert takes the learner's candidate when it can reach it: its labels
+                    # (stage, offset) then refer to the grasp the learner is driving to
+                    expert.adopt(obs, policy.last_pointer)
                 label = np.asarray(expert.act(obs), np.float32)
                 f["label"] = label
-                if policy is not None:
-                    mine = np.asarray(policy.act(obs), np.float32)
-                    a = label if rng.random() < beta else mine
-                else:
-                    a = label
+                if pointer_labels:
+                    f.update(self._pointer_label(obs, f, expert.grasp_aim, pointer_offset))
+                    f["ptr_free"] = self._free_label(obs, expert.hand_target)
+                a = label if mine is None or rng.random() < beta else mine
                 n_expert += int(a is label)
                 steps.append(f)
                 result = task.step(np.clip(a, -1.0, 1.0))
@@ -264,6 +278,30 @@ class Worker:
                  "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
                  "reason": None if success else (result.failure_reason or "timeout")}
         return {"episode": ep, "stats": stats}
+
+    @staticmethod
+    def _pointer_label(obs, f: dict, aim, pointer_offset) -> dict:
+        """``ptr_index`` (−1: none), ``ptr_offset`` (3) [m], ``ptr_stage`` (0 pre-grasp, 1 grasp)
+        of one step (``learning.dagger.POINTER_KEYS``)."""
+        index, offset, stage = -1, np.zeros(3, np.float32), 0.0
+        if aim is not None and aim[0] < len(f["G_mask"]) and f["G_mask"][aim[0]] > 0.5:
+            o = pointer_offset(f["G"][aim[0]], np.linalg.inv(obs.arm_base_world) @ aim[1])
+            if o is not None:  # None: the target is not in that candidate's rotation
+                index, offset, stage = aim[0], o, float(aim[2] == "grasp")
+        return {"ptr_index": np.int64(index), "ptr_offset": offset, "ptr_stage": np.float32(stage)}
+
+    @staticmethod
+    def _free_label(obs, T_world_target) -> np.ndarray:
+        """(9,) the pose the expert moved the hand's goal toward, arm-base frame: position,
+        first two rotation columns (the accumulated goal where it held it still)."""
+        from controllers.model import rpy_to_matrix
+
+        if T_world_target is None:
+            p, R = np.asarray(obs.ee_goal[:3], float), rpy_to_matrix(*obs.ee_goal[3:])
+        else:
+            T = np.linalg.inv(obs.arm_base_world) @ T_world_target
+            p, R = T[:3, 3], T[:3, :3]
+        return np.concatenate([p, R[:, 0], R[:, 1]]).astype(np.float32)
 
     # -- PPO rollouts -----------------------------------------------------------------------
     def _env_reset(self):
@@ -482,13 +520,18 @@ def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
 # ------------------------------------------------------------------------------------ data
 
 def save_episodes(path: Path, episodes: list[dict]) -> None:
-    """Episodes as one compressed npz (fields concatenated, lengths kept)."""
+    """Episodes as one compressed npz (fields concatenated, lengths kept), written to a
+    temporary file and renamed (an interrupt never leaves a truncated file under ``path``)."""
     if not episodes:
         return
+    path = Path(path)
     keys = list(episodes[0])
     arrays = {k: np.concatenate([e[k] for e in episodes]) for k in keys}
     arrays["_lengths"] = np.array([len(e["label"]) for e in episodes])
-    np.savez_compressed(path, **arrays)
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    os.replace(tmp, path)
 
 
 def load_episodes(path: Path) -> list[dict]:

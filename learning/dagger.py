@@ -131,10 +131,69 @@ def train_student(net, data: Aggregate, opt, *, epochs: int = 1, batch_episodes:
 TEACHER_KEYS = ("f_o", "s", "e", "xi", "G", "G_mask")
 
 
+POINTER_KEYS = ("ptr_index", "ptr_offset", "ptr_stage", "ptr_free")
+"""Per-step pointer labels (``head="pointer"``): the expert's candidate index (−1: the hand
+was not driven to a candidate), the target's offset in that candidate's frame (3) [m], and
+its stage (0: the pre-grasp, 1: the grasp pose, approached slowly and closed on), and the pose
+the expert moved the hand's goal toward, in the arm-base frame (9: position [m], first two
+rotation columns; the goal itself where it held still)."""
+
+
+def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[torch.Tensor, dict]:
+    """Loss of a pointer head's output ``out`` (``TeacherNet.pointer``) on the expert's labels:
+    cross-entropy of the attention logits on the expert's candidate, BCE of the stage, MSE in
+    units of ``offset_scale`` [m] (1 cm → 1) of the labelled stage's offset and MSE of the
+    gripper and base commands (``label[:, 6:9]``), each over the steps with a candidate; BCE
+    of the gate over all steps; with a free-target head, MSE of its pose on the expert's
+    (position in ``offset_scale`` units, 10 × the rotation columns') over all steps. Returns ``(loss, parts)``."""
+    idx = batch["ptr_index"].long()
+    on = idx >= 0
+    gate = torch.nn.functional.binary_cross_entropy_with_logits(out["gate"], on.float())
+    parts = {"gate": gate.item()}
+    loss = gate
+    if on.any():
+        ce = torch.nn.functional.cross_entropy(out["logits"][on], idx[on])
+        stage = batch["ptr_stage"][on]
+        offsets = torch.where(stage[:, None] > 0.5, out["offset_grasp"][on], out["offset_pre"][on])
+        off = (((offsets - batch["ptr_offset"][on]) / offset_scale) ** 2).sum(-1).mean()
+        st = torch.nn.functional.binary_cross_entropy_with_logits(out["stage"][on], stage)
+        rest = ((out["rest"][on] - batch["label"][on, 6:9]) ** 2).sum(-1).mean()
+        loss = loss + ce + off + st + rest
+        parts.update(pointer_ce=ce.item(), offset=off.item(), stage=st.item(), rest=rest.item())
+    if "free_p" in out:
+        free = batch["ptr_free"]
+        fp = (((out["free_p"] - free[:, 0:3]) / offset_scale) ** 2).sum(-1).mean()
+        fr = 10.0 * ((out["free_r6"] - free[:, 3:9]) ** 2).sum(-1).mean()
+        loss = loss + fp + fr
+        parts.update(free_position=fp.item(), free_rotation=fr.item())
+    return loss, parts
+
+
+def previous_pointer(episode: dict) -> np.ndarray:
+    """(T, 2) the previous step's (gate open, grasp stage) of an episode's pointer labels
+    (zeros at its first step): the ``prev`` input of ``TeacherNet.pointer``."""
+    on = (np.asarray(episode["ptr_index"]) >= 0).astype(np.float32)
+    stage = np.asarray(episode["ptr_stage"], np.float32) * on
+    prev = np.zeros((len(on), 2), np.float32)
+    prev[1:, 0], prev[1:, 1] = on[:-1], stage[:-1]
+    return prev
+
+
 def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: int = 256,
                      rng: np.random.Generator, device="cpu", on_batch=None) -> list[float]:
-    """Per-step BC of the teacher's mean action on the aggregate's labels."""
-    flat = data.flat(TEACHER_KEYS + ("label",))
+    """Per-step BC of the teacher's mean action on the aggregate's labels,
+    ``E‖u − u*‖²``; a pointer head (``net.pointer_head``) adds ``pointer_loss`` on the
+    ``POINTER_KEYS`` labels."""
+    pointer = getattr(net, "pointer_head", None) is not None
+    keys = TEACHER_KEYS + ("label",) + (POINTER_KEYS if pointer else ())
+    missing = [k for k in keys if data.episodes and k not in data.episodes[0]]
+    if missing:
+        raise ValueError(f"the episodes lack {missing}: a pointer head needs episodes labelled by "
+                         f"the classical expert with its candidate (devigrasp.train)")
+    flat = data.flat(keys)
+    if pointer:
+        flat["ptr_prev"] = np.concatenate([previous_pointer(e) for e in data.episodes])
+        keys = keys + ("ptr_prev",)
     flat = {k: torch.from_numpy(np.asarray(v, np.float32)).to(device) for k, v in flat.items()}
     n = len(flat["label"])
     losses = []
@@ -142,8 +201,17 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
         order = torch.from_numpy(rng.permutation(n))
         for i in range(0, n, batch_size):
             idx = order[i:i + batch_size]
-            u, _ = net({k: flat[k][idx] for k in TEACHER_KEYS})
-            loss = ((u - flat["label"][idx]) ** 2).sum(-1).mean()
+            batch = {k: flat[k][idx] for k in keys}
+            obs = {k: batch[k] for k in TEACHER_KEYS}
+            if pointer:
+                # the offsets of the expert's candidate, after the expert's previous gate and stage
+                out = net.pointer(obs, index=batch["ptr_index"], prev=batch["ptr_prev"])
+                u = out["u"]
+            else:
+                u, _ = net(obs)
+            loss = ((u - batch["label"]) ** 2).sum(-1).mean()
+            if pointer:
+                loss = loss + pointer_loss(out, batch)[0]
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)

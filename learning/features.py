@@ -31,6 +31,14 @@ Vectors (all float32):
                   closing axis (3), width [m], quality, pinch position − EE position (3) [m];
                   ``G_mask`` (N,) 1 for a real candidate, 0 for padding.
 
+Pointer labels and commands (``pointer_offset``, ``pointer_command``): a teacher with
+``head="pointer"`` names a candidate (its grasp attention's argmax) and an offset of the hand's
+target in that candidate's frame (x = approach, z = closing axis, y = z × x; the target keeps
+the candidate's rotation); the command then moves the accumulated goal toward that target as
+the classical policy's ``_toward`` does: Δp = target − goal (capped at ``grasp_speed`` per
+step on the slow final advance), ΔRPY the wrapped change to the candidate's rotation, both
+clipped to the command's bounds.
+
 Student (``StudentFeaturizer``, per step): the two views' mask·depth images quantized to
 uint8 (0 = not target, 1 = target without valid depth, 2..255 = depth 0..``DEPTH_RANGE`` m), the
 THM hold of each view (``perception.TargetRecovery``: which past image stands in for a missing
@@ -51,6 +59,9 @@ VIEWS = ("forward", "wrist")
 DEPTH_RANGE = 3.0
 """[m] depth quantization range of the student images."""
 N_S, N_E, N_XI_STUDENT, N_XI_TEACHER, N_FO, N_G = 7, 9, 10, 11, 16, 14
+COMMAND_SCALE = np.array([0.02, 0.02, 0.02, 0.06, 0.06, 0.06, 1.0, 0.22, 0.6])
+"""Physical bound of each command entry (DESIGN §3, ``devigrasp.task.ACTION_SCALE``):
+[m, m, m, rad, rad, rad, -, m/s, rad/s]."""
 TOKEN_DIM = 13
 """Features per TMA token (camera: τ(3), ρ, valid, area, depth mean, depth std, displacement,
 four reliability terms; memory/recovery: τ(3), confidence, valid, age/K, freshness, zeros)."""
@@ -60,6 +71,76 @@ def _rpy(R: np.ndarray) -> np.ndarray:
     """ZYX roll, pitch, yaw of a rotation matrix (as ``controllers.model.matrix_to_rpy``)."""
     pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
     return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
+
+
+def _closest_rpy(rpy: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Of the two RPY triples of one rotation, the one nearest ``ref``."""
+    r, p, y = rpy
+    alt = (np.array([r + math.pi, math.pi - p, y + math.pi]) + math.pi) % (2 * math.pi) - math.pi
+
+    def dist(a):
+        return np.abs((a - ref + math.pi) % (2 * math.pi) - math.pi).sum()
+
+    return min((np.asarray(rpy, float), alt), key=dist)
+
+
+def rpy_delta(goal_rpy: np.ndarray, R_target: np.ndarray) -> np.ndarray:
+    """Wrapped roll/pitch/yaw change [rad] from ``goal_rpy`` to the rotation ``R_target``."""
+    goal_rpy = np.asarray(goal_rpy, float)
+    rpy = _closest_rpy(_rpy(np.asarray(R_target, float)), goal_rpy)
+    return (rpy - goal_rpy + math.pi) % (2 * math.pi) - math.pi
+
+
+def candidate_frame(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R (3, 3), p (3,))`` of one ``G`` row: columns approach, closing × approach, closing."""
+    g = np.asarray(g, float)
+    x, z = g[3:6], g[6:9]
+    return np.stack([x, np.cross(z, x), z], axis=1), g[0:3]
+
+
+def pointer_offset(g: np.ndarray, T_target: np.ndarray, max_angle: float = 0.05) -> np.ndarray | None:
+    """The hand's target (4, 4, arm-base frame) in the frame of candidate row ``g``: its
+    position offset (3,) [m], or None when the target's rotation is not the candidate's
+    (more than ``max_angle`` [rad] apart)."""
+    R, p = candidate_frame(g)
+    T_target = np.asarray(T_target, float)
+    Rrel = R.T @ T_target[:3, :3]
+    if math.acos(max(-1.0, min(1.0, (np.trace(Rrel) - 1.0) / 2.0))) > max_angle:
+        return None
+    return (R.T @ (T_target[:3, 3] - p)).astype(np.float32)
+
+
+def target_command(target_p: np.ndarray, target_R: np.ndarray, xi: np.ndarray,
+                   max_step: float | None = None) -> np.ndarray:
+    """Normalized Δp, ΔRPY (6,) moving the accumulated goal (``xi``: its position, sin and cos
+    of its RPY) toward a pose in the arm-base frame, as the classical policy's ``_toward``
+    does: Δp = target − goal (its norm capped at ``max_step`` [m] when given), ΔRPY the
+    wrapped change to ``target_R``, both clipped to the command's bounds."""
+    xi = np.asarray(xi, float)
+    dp = np.asarray(target_p, float) - xi[0:3]
+    n = float(np.linalg.norm(dp))
+    if max_step is not None and n > max_step:
+        dp *= max_step / n
+    drpy = rpy_delta(np.arctan2(xi[3:6], xi[6:9]), target_R)
+    return np.clip(np.concatenate([dp, drpy]) / COMMAND_SCALE[:6], -1.0, 1.0)
+
+
+def rotation_from_6d(r6: np.ndarray) -> np.ndarray:
+    """Rotation matrix from two (not necessarily orthonormal) column vectors (Gram–Schmidt)."""
+    a = np.asarray(r6[0:3], float)
+    a = a / max(np.linalg.norm(a), 1e-9)
+    b = np.asarray(r6[3:6], float)
+    b = b - a * float(a @ b)
+    b = b / max(np.linalg.norm(b), 1e-9)
+    return np.stack([a, b, np.cross(a, b)], axis=1)
+
+
+def pointer_command(g: np.ndarray, offset: np.ndarray, xi: np.ndarray, slow: bool,
+                    grasp_speed: float = 0.012) -> np.ndarray:
+    """Normalized Δp, ΔRPY (6,) toward candidate row ``g`` shifted by ``offset`` in its frame,
+    in its rotation (``target_command``; ``slow`` caps the step at ``grasp_speed``)."""
+    R, p = candidate_frame(g)
+    return target_command(p + R @ np.asarray(offset, float), R, xi, grasp_speed if slow else None)
 
 
 def robot_state(obs) -> np.ndarray:

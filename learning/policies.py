@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from . import checkpoint as ckpt
-from .features import StudentFeaturizer, TeacherFeaturizer
+from .features import StudentFeaturizer, TeacherFeaturizer, pointer_command, rotation_from_6d, target_command
 
 _CACHE: dict = {}
 
@@ -37,7 +37,9 @@ def as_batch(features: dict, keys=None, device="cpu") -> dict:
 
 
 class TeacherPolicy:
-    """The privileged teacher: deterministic mean action of the PPO/BC network."""
+    """The privileged teacher: deterministic mean action of the PPO/BC network; with a
+    pointer head (``learning.teacher``), the hand's part of it toward the attention's first
+    candidate while the gate is open (``last_pointer`` records the candidate, or None)."""
 
     name = "teacher"
 
@@ -47,16 +49,41 @@ class TeacherPolicy:
         self.featurizer = TeacherFeaturizer(n_grasps=net.config.n_grasps)
         self.log: list[str] = []
         self.last_alpha = None
+        self.last_pointer = None
+        self._last_stage = False
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
         self.log = []
+        self.last_pointer = None
+        self._last_stage = False
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
-        u, alpha = self.net(as_batch(self.featurizer(obs)))
-        self.last_alpha = alpha[0].numpy()
-        return u[0].numpy().astype(np.float64)
+        f = self.featurizer(obs)
+        if self.net.pointer_head is None:
+            u, alpha = self.net(as_batch(f))
+            self.last_alpha = alpha[0].numpy()
+            return u[0].numpy().astype(np.float64)
+        prev = torch.tensor([[float(self.last_pointer is not None), float(self._last_stage)]])
+        out = self.net.pointer(as_batch(f), prev=prev)
+        alpha = self.last_alpha = out["alpha"][0].numpy()
+        u = out["u"][0].numpy().astype(np.float64)
+        pointer, grasp = None, False
+        if float(out["gate"][0]) > 0.0 and f["G_mask"].any():
+            pointer = int(out["index"][0])  # argmax α (never a padded candidate)
+            grasp = float(out["stage"][0]) > 0.0
+            offset = out["offset_grasp" if grasp else "offset_pre"][0].numpy()
+            u[:6] = pointer_command(f["G"][pointer], offset, f["xi"], slow=grasp,
+                                    grasp_speed=self.net.config.grasp_speed)
+            u[6:9] = out["rest"][0].numpy()
+        elif "free_p" in out:
+            R = rotation_from_6d(out["free_r6"][0].numpy())
+            u[:6] = target_command(out["free_p"][0].numpy(), R, f["xi"])
+        if pointer != self.last_pointer:
+            self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
+        self.last_pointer, self._last_stage = pointer, grasp
+        return u
 
 
 class StudentPolicy:

@@ -7,6 +7,36 @@
     z_g = W_o Σ_i α_i v_i
     u   = π_T([φ_o(f_o), s, e, ξ, z_g])           (9-D normalized command, tanh-bounded)
 
+``head="pointer"`` (not in the paper; measured: BC of the paper's head on the classical
+oracle reaches a held-out R² of 0.13–0.21 on the hand's Δp and below 0.25 on its rotations,
+2 cm off where a grasp needs 5 mm) adds a second head::
+
+    k = argmax_i α_i                    (in training: the expert's candidate)
+    [o_pre, o_grasp, gate, stage, r] = π_P([φ_o(f_o), s, e, ξ, z_g, g_k, h_k, gate⁻, stage⁻])
+
+with ``h_k`` the hand in candidate ``k``'s frame (``hand_in_candidate``) and the previous step's
+gate and stage as 0/1 (the expert's in training): the expert is a state machine, and whether it
+is past its alignment or its pre-grasp is not in the current state alone (without them the
+gate flickered open and shut from one step to the next, 33 cm from the pre-grasp). While
+``σ(gate) > ½`` the hand's part of the command (Δp, ΔRPY) moves toward candidate ``k`` in its
+rotation, shifted in its frame by ``0.1·o_pre`` m (its pre-grasp) or, while ``σ(stage) > ½``,
+by ``0.1·o_grasp`` m at most ``grasp_speed`` per step (the slow final advance, then the
+close) (``learning.features.pointer_command``), and the gripper and base commands are
+``tanh r``; otherwise ``u`` is the command. Trained with cross-entropy of the attention logits
+on the expert's candidate, MSE on the labelled stage's offset and on (g, v, ω), BCE on the gate
+and the stage (``learning.dagger.pointer_loss``). Its own (g, v, ω): the direct head, trained
+on every step, let the base creep backwards at 1–4 cm/s while the hand sought its pre-grasp
+(the expert stands still there).
+
+``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
+toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two
+rotation columns, Gram–Schmidt), trained with MSE on the expert's target pose of every step
+(``ptr_free``). The direct head integrates its own increments: while walking to the table its
+small rotation errors accumulated into the goal until the arm faulted or hit the table. Offsets per stage, not one regressed offset:
+the expert's pre-grasp sits ~10 cm back along the approach and its grasp at ~0, and one
+regression averaged the two near the switch. The attention then both conditions the command
+and names the grasp.
+
 ``pooling="mean"`` is the ablation without grasp attention: α uniform over the valid
 candidates (the same projections and head, no state conditioning). A separate critic MLP on
 the same inputs serves PPO; the action distribution is a diagonal Gaussian around ``u`` with a
@@ -37,10 +67,24 @@ class TeacherConfig:
     """``"attention"`` (the paper) or ``"mean"`` (ablation)."""
     init_log_std: float = -1.0
     n_grasps: int = 64
+    head: str = "direct"
+    """``"direct"`` (the paper: the head's 9-D command) or ``"pointer"`` (module docstring)."""
+    grasp_speed: float = 0.012
+    """[m/step] cap of the pointer head's slow final advance (the classical ``grasp_speed``)."""
+    free_target: bool = False
+    """Pointer head only: while the gate is shut, the hand's command moves toward a pose the
+    ``target_head`` predicts (position, two rotation columns, arm-base frame) instead of the
+    direct head's increments (module docstring)."""
 
     def __post_init__(self):
         if self.pooling not in ("attention", "mean"):
             raise ValueError(f"unknown pooling {self.pooling!r}; valid: attention, mean")
+        if self.head not in ("direct", "pointer"):
+            raise ValueError(f"unknown head {self.head!r}; valid: direct, pointer")
+        if self.free_target and self.head != "pointer":
+            raise ValueError("free_target needs head='pointer'")
+        if self.head == "pointer" and self.pooling != "attention":
+            raise ValueError("head='pointer' points with the grasp attention: it needs pooling='attention'")
         if min(self.d, self.d_g, self.d_o) < 1 or not self.hidden:
             raise ValueError("widths must be >= 1 and hidden non-empty")
 
@@ -68,6 +112,31 @@ def mlp(sizes, act=nn.ELU, out_act=None) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+N_HAND = 12
+"""Features of the hand in the pointed candidate's frame (``hand_in_candidate``)."""
+
+
+def hand_in_candidate(g: torch.Tensor, e: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+    """(B, 12): the measured EE position, the accumulated goal position and the EE's first two
+    rotation columns, in the frame of candidate rows ``g`` (B, 14) (x approach, z closing,
+    ``learning.features.candidate_frame``). Whether the hand stands at the pre-grasp is then a
+    near-linear function of these, not a product of the candidate's axes with positions."""
+    x, z = g[:, 3:6], g[:, 6:9]
+    R = torch.stack([x, torch.cross(z, x, dim=-1), z], dim=-1)          # (B, 3, 3) columns
+    Rt = R.transpose(1, 2)
+    p = g[:, 0:3]
+    ee = (Rt @ (e[:, 0:3] - p).unsqueeze(-1)).squeeze(-1)
+    goal = (Rt @ (xi[:, 0:3] - p).unsqueeze(-1)).squeeze(-1)
+    ex = (Rt @ e[:, 3:6].unsqueeze(-1)).squeeze(-1)
+    ey = (Rt @ e[:, 6:9].unsqueeze(-1)).squeeze(-1)
+    return torch.cat([ee, goal, ex, ey], dim=-1)
+
+
+def _masked_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """Softmax over the last axis; a row with every entry −inf (no valid candidate) is all zero."""
+    return torch.nan_to_num(torch.softmax(logits, dim=-1), nan=0.0)
+
+
 class GraspAttention(nn.Module):
     """Single-head scaled dot-product attention of a state query over grasp candidates."""
 
@@ -79,24 +148,31 @@ class GraspAttention(nn.Module):
         self.W_v = nn.Linear(d_grasp, d, bias=False)
         self.W_o = nn.Linear(d, d_g, bias=False)
 
-    def weights(self, x: torch.Tensor, G: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """α (B, N): zero on masked candidates; uniform over none when all are masked."""
-        valid = mask > 0.5
+    def logits(self, x: torch.Tensor, G: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Attention logits (B, N) q·k/√d, −inf on masked candidates (zeros before masking
+        for ``pooling="mean"``)."""
         if self.pooling == "mean":
             logits = torch.zeros(G.shape[:2], dtype=G.dtype, device=G.device)
         else:
             q = self.W_q(x)                                           # (B, d)
             k = self.W_k(G)                                           # (B, N, d)
             logits = (k @ q.unsqueeze(-1)).squeeze(-1) / math.sqrt(self.d)
-        logits = logits.masked_fill(~valid, float("-inf"))
-        alpha = torch.softmax(logits, dim=-1)
-        return torch.nan_to_num(alpha, nan=0.0)  # a row with no valid candidate: all zero
+        return logits.masked_fill(~(mask > 0.5), float("-inf"))
+
+    def weights(self, x: torch.Tensor, G: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """α (B, N): zero on masked candidates; uniform over none when all are masked."""
+        return _masked_softmax(self.logits(x, G, mask))
+
+    def pool(self, x, G, mask):
+        """``(z_g, α, logits)``."""
+        logits = self.logits(x, G, mask)
+        alpha = _masked_softmax(logits)
+        z = (alpha.unsqueeze(-1) * self.W_v(G)).sum(dim=1)
+        return self.W_o(z), alpha, logits
 
     def forward(self, x, G, mask):
-        alpha = self.weights(x, G, mask)
-        v = self.W_v(G)
-        z = (alpha.unsqueeze(-1) * v).sum(dim=1)
-        return self.W_o(z), alpha
+        z_g, alpha, _ = self.pool(x, G, mask)
+        return z_g, alpha
 
 
 class TeacherNet(nn.Module):
@@ -110,6 +186,9 @@ class TeacherNet(nn.Module):
         d_state = c.d_o + N_S + N_E + N_XI_TEACHER
         self.attention = GraspAttention(d_state, N_G, c.d, c.d_g, c.pooling)
         self.head = mlp([d_state + c.d_g, *c.hidden, 9], out_act=nn.Tanh)
+        self.pointer_head = (mlp([d_state + c.d_g + N_G + N_HAND + 2, *c.hidden, 11])
+                             if c.head == "pointer" else None)
+        self.target_head = mlp([d_state + c.d_g, *c.hidden, 9]) if c.free_target else None
         self.critic_attention = GraspAttention(d_state, N_G, c.d, c.d_g, c.pooling)
         self.critic = mlp([d_state + c.d_g, *c.hidden, 1])
         self.log_std = nn.Parameter(torch.full((9,), float(c.init_log_std)))
@@ -122,6 +201,39 @@ class TeacherNet(nn.Module):
         x = self._state(obs)
         z_g, alpha = self.attention(x, obs["G"], obs["G_mask"])
         return self.head(torch.cat([x, z_g], dim=-1)), alpha
+
+    POINTER_OFFSET_SCALE = 0.1
+    """[m] the pointer head's offset outputs ``o`` are ``0.1·o`` m."""
+
+    def pointer(self, obs: dict, index: torch.Tensor | None = None, prev: torch.Tensor | None = None) -> dict:
+        """The pointer head (``head="pointer"`` only): ``{"u" (B, 9), "alpha" (B, N), "logits"
+        (B, N) attention logits (−inf on invalid candidates), "index" (B,) the candidate the
+        offsets refer to, "offset_pre", "offset_grasp" (B, 3) [m], "gate" (B,), "stage" (B,),
+        "rest" (B, 3) the gripper and base commands (g, v, ω) in [-1, 1]}`` (gate and stage as
+        logits); with ``free_target`` also ``"free_p" (B, 3)`` [m] and ``"free_r6" (B, 6)``. ``index`` (B,) names the
+        candidate (training: the expert's; −1 entries and None: argmax α)."""
+        if self.pointer_head is None:
+            raise ValueError("this teacher has no pointer head (config head='direct')")
+        x = self._state(obs)
+        G = obs["G"]
+        z_g, alpha, logits = self.attention.pool(x, G, obs["G_mask"])
+        k = alpha.argmax(dim=-1)
+        if index is not None:
+            index = index.long()
+            k = torch.where(index >= 0, index, k)
+        g_k = G[torch.arange(len(k), device=G.device), k]
+        h = torch.cat([x, z_g], dim=-1)
+        if prev is None:
+            prev = torch.zeros(len(k), 2, dtype=G.dtype, device=G.device)
+        o = self.pointer_head(torch.cat([h, g_k, hand_in_candidate(g_k, obs["e"], obs["xi"]), prev], dim=-1))
+        out = {}
+        if self.target_head is not None:
+            t = self.target_head(h)
+            out = {"free_p": t[:, 0:3], "free_r6": t[:, 3:9]}
+        return {**out, "u": self.head(h), "alpha": alpha, "logits": logits, "index": k,
+                "offset_pre": o[:, 0:3] * self.POINTER_OFFSET_SCALE,
+                "offset_grasp": o[:, 3:6] * self.POINTER_OFFSET_SCALE, "gate": o[:, 6], "stage": o[:, 7],
+                "rest": torch.tanh(o[:, 8:11])}
 
     def value(self, obs: dict) -> torch.Tensor:
         x = self._state(obs).detach()

@@ -438,3 +438,167 @@ def test_shipped_checkpoints_load_and_act(name):
     for t in range(3):
         a = pol.act(_dummy_obs(t))
         assert a.shape == (9,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
+
+
+# --------------------------------------------------------------------------- pointer head
+
+def _top_down_candidate(p=(0.5, 0.0, -0.1)):
+    """A G row: pinch at ``p``, approach straight down, closing along y."""
+    g = np.zeros(14, np.float32)
+    g[0:3] = p
+    g[3:6] = [0, 0, -1]
+    g[6:9] = [0, 1, 0]
+    return g
+
+
+def test_pointer_offset_and_command_hand_computed():
+    from learning.features import candidate_frame, pointer_command, pointer_offset
+
+    g = _top_down_candidate()
+    R, p = candidate_frame(g)
+    # y = closing × approach = (0, 1, 0) × (0, 0, −1) = (−1, 0, 0)
+    assert np.allclose(R, [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]) and np.isclose(np.linalg.det(R), 1)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p + [0, 0, 0.03]                      # 3 cm above the pinch: −3 cm along the approach
+    assert np.allclose(pointer_offset(g, T), [-0.03, 0, 0], atol=1e-7)
+    T_turned = T.copy()
+    T_turned[:3, :3] = R @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])   # 90° about the approach
+    assert pointer_offset(g, T_turned) is None
+    # goal 10 cm above the pinch, already in the candidate's rotation
+    from learning.features import _rpy
+
+    rpy = _rpy(R)
+    xi = np.concatenate([p + [0, 0, 0.1], np.sin(rpy), np.cos(rpy), [0.5, -0.1]])
+    u = pointer_command(g, [-0.03, 0, 0], xi, slow=False)
+    assert np.allclose(u, [0, 0, -1, 0, 0, 0], atol=1e-6)          # −7 cm clipped to −2 cm
+    u = pointer_command(g, [-0.03, 0, 0], xi, slow=True, grasp_speed=0.012)
+    assert np.allclose(u, [0, 0, -0.6, 0, 0, 0], atol=1e-6)        # capped at 1.2 cm
+    xi_near = xi.copy()
+    xi_near[2] = p[2] + 0.035
+    assert np.allclose(pointer_command(g, [-0.03, 0, 0], xi_near, slow=False), [0, 0, -0.25, 0, 0, 0], atol=1e-5)
+
+
+def test_pointer_loss_hand_computed():
+    from learning.dagger import pointer_loss
+
+    logits = torch.tensor([[0.0, math.log(3.0), float("-inf")], [0.0, 0.0, 0.0]])
+    out = {"logits": logits, "gate": torch.tensor([0.0, 0.0]), "stage": torch.tensor([0.0, 9.0]),
+           "rest": torch.tensor([[0.5, 0.1, 0.0], [0.9, 0.9, 0.9]]),
+           "offset_pre": torch.tensor([[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]]),
+           "offset_grasp": torch.tensor([[0.01, 0.0, 0.0], [0.5, 0.5, 0.5]])}
+    batch = {"ptr_index": torch.tensor([1.0, -1.0]), "ptr_offset": torch.zeros(2, 3), "ptr_stage": torch.tensor([1.0, 0.0]),
+             "label": torch.tensor([[0.0] * 6 + [-0.5, 0.0, 0.0], [0.0] * 9])}
+    loss, parts = pointer_loss(out, batch)
+    # gate: BCE(0 logit) = ln 2 on both rows; row 0: CE −ln(3/4), the grasp stage's offset 1 cm
+    # off → 1 (its pre-grasp offset is not scored), stage BCE(0, 1) = ln 2, (g, v, ω)
+    # (0.5 + 0.5)² + 0.1² = 1.01. Row 1 has no candidate: nothing but its gate is scored.
+    assert math.isclose(parts["gate"], math.log(2), rel_tol=1e-6)
+    assert math.isclose(parts["pointer_ce"], -math.log(0.75), rel_tol=1e-6)
+    assert math.isclose(parts["offset"], 1.0, rel_tol=1e-5) and math.isclose(parts["stage"], math.log(2), rel_tol=1e-6)
+    assert math.isclose(parts["rest"], 1.01, rel_tol=1e-6)
+    assert math.isclose(loss.item(), 2 * math.log(2) - math.log(0.75) + 1.0 + 1.01, rel_tol=1e-5)
+
+
+def test_pointer_teacher_drives_the_hand_to_the_attended_candidate():
+    from learning.features import pointer_command
+    from learning.policies import TeacherPolicy, as_batch
+
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(head="pointer", hidden=(32,), d=16, d_g=16, d_o=8))
+    grasps = SimpleNamespace(poses=np.stack([np.eye(4)] * 3), widths=np.full(3, 0.04), scores=np.full(3, 0.5))
+    grasps.poses[:, :3, :3] = [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]  # top-down
+    grasps.poses[:, 0, 3] = [0.0, 0.05, -0.05]
+    pol = TeacherPolicy(net)
+    pol.reset(_dummy_obs(0), grasps, (0.12, 0.09, 0.08))
+    bias = net.pointer_head[-1].bias
+    with torch.no_grad():
+        bias[6] = 50.0                                            # gate open
+        bias[7] = 50.0                                            # grasp stage: the slow advance
+        u = pol.act(_dummy_obs(1))
+        f = pol.featurizer(_dummy_obs(1))
+        out = net.pointer(as_batch(f))
+    k = int(np.argmax(pol.last_alpha))
+    assert pol.last_pointer == k and k < 3 and pol.last_alpha[3:].sum() == 0   # padding is never pointed at
+    expect = pointer_command(f["G"][k], out["offset_grasp"][0].numpy(), f["xi"], slow=True)
+    assert np.allclose(u[:6], expect, atol=1e-6)
+    assert np.allclose(u[6:], out["rest"][0].numpy(), atol=1e-6)    # gripper and base: the pointer head's
+    with torch.no_grad():
+        bias[6] = -50.0                                           # gate shut: the head's command
+        u = pol.act(_dummy_obs(2))
+        free = net.pointer(as_batch(pol.featurizer(_dummy_obs(2))))["u"][0].numpy()
+    assert pol.last_pointer is None and np.allclose(u, free, atol=1e-6)
+    assert pol.log[0] == f"1: candidate {k}" and pol.log[-1] == "2: free command"
+
+
+def test_pointer_head_config_errors():
+    with pytest.raises(ValueError, match="valid: direct, pointer"):
+        TeacherConfig(head="argmax")
+    with pytest.raises(ValueError, match="pooling='attention'"):
+        TeacherConfig(head="pointer", pooling="mean")
+    with pytest.raises(ValueError, match="no pointer head"):
+        TeacherNet(TeacherConfig(hidden=(8,), d=4, d_g=4, d_o=4)).pointer(_teacher_batch())
+    from devigrasp.train import TrainConfig
+
+    with pytest.raises(ValueError, match="ppo.iterations to 0"):
+        TrainConfig.from_dict({"kind": "teacher", "model": {"head": "pointer"}, "ppo": {"iterations": 3}})
+
+
+def test_pointer_teacher_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(head="pointer", hidden=(16,), d=8, d_g=8, d_o=4)).eval()
+    ckpt.save(tmp_path / "p.pt", "teacher", net)
+    net2, doc = ckpt.load(tmp_path / "p.pt", "teacher")
+    assert doc["config"]["head"] == "pointer" and net2.config.head == "pointer"
+    b = _teacher_batch()
+    with torch.no_grad():
+        a, c = net.pointer(b), net2.pointer(b)
+    assert all(torch.equal(a[k], c[k]) for k in ("u", "offset_pre", "offset_grasp", "gate", "stage", "rest", "logits"))
+
+
+def test_hand_in_candidate_frame_hand_computed():
+    from learning.teacher import hand_in_candidate
+
+    g = torch.from_numpy(_top_down_candidate((0.5, 0.0, -0.1)))[None]
+    # R columns: x (0, 0, −1), y (−1, 0, 0), z (0, 1, 0); the EE 10 cm above the pinch, 2 cm to +y
+    e = torch.tensor([[0.5, 0.02, 0.0, 0.0, 0.0, -1.0, -1.0, 0.0, 0.0]])
+    xi = torch.zeros(1, 11)
+    xi[0, 0:3] = torch.tensor([0.5, 0.0, -0.07])
+    h = hand_in_candidate(g, e, xi)[0]
+    assert torch.allclose(h[0:3], torch.tensor([-0.1, 0.0, 0.02]), atol=1e-6)    # 10 cm back along the approach
+    assert torch.allclose(h[3:6], torch.tensor([-0.03, 0.0, 0.0]), atol=1e-6)
+    assert torch.allclose(h[6:9], torch.tensor([1.0, 0.0, 0.0])) and torch.allclose(h[9:12], torch.tensor([0.0, 1.0, 0.0]))
+
+
+def test_previous_pointer_shifts_the_labels_by_one_step():
+    from learning.dagger import previous_pointer
+
+    ep = {"ptr_index": np.array([-1, 3, 3, 3, -1]), "ptr_stage": np.array([0.0, 0.0, 1.0, 1.0, 1.0])}
+    assert previous_pointer(ep).tolist() == [[0, 0], [0, 0], [1, 0], [1, 1], [1, 1]]
+
+
+def test_free_target_head_moves_the_goal_toward_its_pose_while_the_gate_is_shut():
+    from learning.features import rotation_from_6d, target_command
+    from learning.policies import TeacherPolicy, as_batch
+
+    R = rotation_from_6d(np.array([2.0, 0, 0, 1.0, 1.0, 0]))          # Gram–Schmidt: I
+    assert np.allclose(R, np.eye(3))
+    xi = np.concatenate([[0.3, 0.0, 0.2], np.zeros(3), np.ones(3), [0.0, 0.0]])
+    assert np.allclose(target_command([0.31, 0.0, 0.1], np.eye(3), xi), [0.5, 0, -1, 0, 0, 0])
+    assert np.allclose(target_command([0.31, 0.0, 0.1], np.eye(3), xi, max_step=0.01)[:3],
+                       np.array([0.01, 0, -0.1]) / np.linalg.norm([0.01, 0, -0.1]) * 0.01 / 0.02)
+    with pytest.raises(ValueError, match="free_target needs"):
+        TeacherConfig(free_target=True)
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(head="pointer", free_target=True, hidden=(16,), d=8, d_g=8, d_o=4))
+    grasps = SimpleNamespace(poses=np.stack([np.eye(4)] * 2), widths=np.full(2, 0.04), scores=np.full(2, 0.5))
+    pol = TeacherPolicy(net)
+    pol.reset(_dummy_obs(0), grasps, (0.12, 0.09, 0.08))
+    with torch.no_grad():
+        net.pointer_head[-1].bias[6] = -50.0                          # gate shut
+        u = pol.act(_dummy_obs(1))
+        out = net.pointer(as_batch(pol.featurizer(_dummy_obs(1))))
+    f = pol.featurizer(_dummy_obs(1))
+    expect = target_command(out["free_p"][0].numpy(), rotation_from_6d(out["free_r6"][0].numpy()), f["xi"])
+    assert pol.last_pointer is None and np.allclose(u[:6], expect, atol=1e-6)
+    assert np.allclose(u[6:], out["u"][0, 6:].numpy(), atol=1e-6)

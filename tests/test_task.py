@@ -121,6 +121,8 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
         if pol.phase == Phase.PREGRASP:
             break
     assert pol.phase == Phase.PREGRASP, pol.log
+    index, T_aim, stage = pol.grasp_aim  # what a pointer-head learner is labelled with
+    assert index == pol._plan[4] and T_aim is pol._plan[2] and stage == "pregrasp"
     for view in obs.views.values():
         view.mask[:] = False
     n_age, n_hold = pol.cfg.max_estimate_age, pol.cfg.lost_hold_steps
@@ -138,6 +140,38 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
     assert np.linalg.norm(u) > 0, "then it moves"
     assert np.linalg.norm(obs.ee_goal[:3] + u - T_look[:3, 3]) < np.linalg.norm(obs.ee_goal[:3] - T_look[:3, 3])
     assert pol._resume == Phase.PREGRASP and any("back off to look" in m for m in pol.log)
+
+
+def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
+    """DAgger's hook for a pointer-head learner: the oracle switches its pre-grasp to the
+    learner's candidate when that one is reachable, and refuses outside the pre-grasp, for
+    an excluded candidate, and for an estimator-driven policy."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+
+    obs = task.reset(2)
+    grasps = grasps_for(task.object_spec)
+    pol = ClassicalGraspPolicy("oracle")
+    pol.reset(obs, grasps, task.object_spec.size)
+    assert not pol.adopt(obs, 0), "nothing to adopt while approaching"
+    for _ in range(80):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            break
+    assert pol.phase == Phase.PREGRASP, pol.log
+    mine = pol._plan[4]
+    others = [i for i in range(len(grasps.widths)) if i != mine
+              and pol._plan_grasp(obs, pol.object_world, only=(i, 0.0)) is not None]
+    assert others, "a cube has more than one reachable top grasp"
+    assert pol.adopt(obs, others[0]) and pol._plan[4] == others[0] and "adopted" in pol.log[-1]
+    pol.act(obs)
+    assert pol.grasp_aim[0] == others[0]
+    pol._excluded.add((mine, 0.0))
+    assert not pol.adopt(obs, mine) and pol._plan[4] == others[0]
+    thm = ClassicalGraspPolicy("thm")
+    thm.reset(obs, grasps, task.object_spec.size)
+    thm.phase, thm._plan = Phase.PREGRASP, pol._plan
+    assert not thm.adopt(obs, mine)
 
 
 def test_check_env_passes():

@@ -258,6 +258,7 @@ class ClassicalGraspPolicy:
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
+        self._aim = None
         self.log = []
 
     # -- perception ------------------------------------------------------------------------
@@ -589,6 +590,7 @@ class ClassicalGraspPolicy:
         """Action moving the accumulated goal toward a world pose (seen from the current base,
         so that base drift after planning is compensated); ``max_step`` [m] caps the goal's
         travel per step (the command's own limit otherwise)."""
+        self._aim = T_world_target
         T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
         u = np.zeros(9)
         goal = obs.ee_goal
@@ -680,8 +682,48 @@ class ClassicalGraspPolicy:
         width = self._plan[3]
         return self._profile(width).open_command(width)
 
+    @property
+    def hand_target(self) -> np.ndarray | None:
+        """World 4×4 pose the last ``act`` moved the hand's goal toward (None: it held the
+        goal where it was)."""
+        return self._aim
+
+    @property
+    def grasp_aim(self) -> tuple | None:
+        """``(candidate index, T_world_target (4, 4), stage)`` when the last ``act`` drove the
+        hand to the chosen candidate's pre-grasp (``stage="pregrasp"``) or grasp pose
+        (``"grasp"``: the slow final advance and the close), else None. The labels of a
+        learner that points at candidates (``learning.teacher``, ``head="pointer"``)."""
+        if self._aim is None or self._plan is None:
+            return None
+        if self._aim is self._plan[1]:
+            return int(self._plan[4]), self._aim, "grasp"
+        if self._aim is self._plan[2]:
+            return int(self._plan[4]), self._aim, "pregrasp"
+        return None
+
+    def adopt(self, obs: StepObservation, index: int) -> bool:
+        """Switch the pre-grasp to candidate ``index`` (true yaw) when it is reachable and not
+        excluded; True if the plan now uses it. Only in the pre-grasp phase, and only for the
+        ``oracle`` (its object pose is exact). DAgger (``devigrasp.train``) calls it with the
+        candidate a pointer-head learner drives to, so that the expert's labels (which stage,
+        which offset) refer to the learner's grasp rather than to a near-equal one of its own."""
+        if self.estimator is not None or self.phase != Phase.PREGRASP or self._plan is None:
+            return False
+        if self._plan[4] == index:
+            return True
+        if (index, 0.0) in self._excluded or self.object_world is None:
+            return False
+        plan = self._plan_grasp(obs, self.object_world, only=(int(index), 0.0))
+        if plan is None:
+            return False
+        self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+        self.log.append(f"{obs.step}: adopted candidate {index} (score {plan[0]:.2f})")
+        return True
+
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
+        self._aim = None
         T_obj = self._estimate_object(obs)
         holding_phase = self.phase in (Phase.CLOSE, Phase.LIFT, Phase.HOLD)
         if T_obj is None and not holding_phase:
