@@ -512,6 +512,11 @@ def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
         ax.tick_params(labelsize=7)
         if ax.lines:
             ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no PPO phase in this run" if key == "mean_return" else "no data yet",
+                    ha="center", va="center", transform=ax.transAxes, fontsize=8, color="0.4")
+            ax.set_xticks([])
+            ax.set_yticks([])
     fig.tight_layout()
     fig.savefig(out_png)
     return out_png

@@ -39,9 +39,13 @@ def as_batch(features: dict, keys=None, device="cpu") -> dict:
 class TeacherPolicy:
     """The privileged teacher: deterministic mean action of the PPO/BC network; with a
     pointer head (``learning.teacher``), the hand's part of it toward the attention's first
-    candidate while the gate is open (``last_pointer`` records the candidate, or None)."""
+    candidate while the gate is open, with hysteresis (``switch_ratio``); ``last_pointer``
+    records the candidate, or None."""
 
     name = "teacher"
+    switch_ratio = 2.0
+    """Pointer head: the hand leaves its candidate for the attention's new argmax only when
+    that one's weight is at least this many times the current one's."""
 
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
@@ -66,7 +70,15 @@ class TeacherPolicy:
             self.last_alpha = alpha[0].numpy()
             return u[0].numpy().astype(np.float64)
         prev = torch.tensor([[float(self.last_pointer is not None), float(self._last_stage)]])
-        out = self.net.pointer(as_batch(f), prev=prev)
+        batch = as_batch(f)
+        out = self.net.pointer(batch, prev=prev)
+        k = int(out["index"][0])
+        last = self.last_pointer
+        if last is not None and k != last and f["G_mask"][last] > 0.5 \
+                and out["alpha"][0, k] < self.switch_ratio * out["alpha"][0, last]:
+            # hysteresis: stay with the candidate the hand is going to unless another one is
+            # clearly preferred (near-equal candidates swapped the argmax from step to step)
+            out = self.net.pointer(batch, index=torch.tensor([last]), prev=prev)
         alpha = self.last_alpha = out["alpha"][0].numpy()
         u = out["u"][0].numpy().astype(np.float64)
         pointer, grasp = None, False

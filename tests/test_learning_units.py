@@ -440,6 +440,21 @@ def test_shipped_checkpoints_load_and_act(name):
         assert a.shape == (9,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
 
 
+def test_shipped_pointer_teacher_loads_and_acts():
+    from learning.policies import load_policy
+
+    path = ROOT / "assets" / "models" / "teacher_pointer.pt"
+    pol = load_policy("teacher", str(path))
+    doc = json.loads(path.with_suffix(".json").read_text())
+    assert doc["config"]["head"] == "pointer" and "teacher_cpu_pointer.json" in doc["meta"]["command"]
+    P = np.eye(4)
+    grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
+    pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))
+    for t in range(3):
+        a = pol.act(_dummy_obs(t))
+        assert a.shape == (9,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
+
+
 # --------------------------------------------------------------------------- pointer head
 
 def _top_down_candidate(p=(0.5, 0.0, -0.1)):
@@ -602,3 +617,35 @@ def test_free_target_head_moves_the_goal_toward_its_pose_while_the_gate_is_shut(
     expect = target_command(out["free_p"][0].numpy(), rotation_from_6d(out["free_r6"][0].numpy()), f["xi"])
     assert pol.last_pointer is None and np.allclose(u[:6], expect, atol=1e-6)
     assert np.allclose(u[6:], out["u"][0, 6:].numpy(), atol=1e-6)
+
+
+def test_pointer_policy_keeps_its_candidate_unless_another_is_clearly_preferred():
+    from learning.policies import TeacherPolicy
+
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(head="pointer", hidden=(16,), d=8, d_g=8, d_o=4))
+    grasps = SimpleNamespace(poses=np.stack([np.eye(4)] * 3), widths=np.full(3, 0.04), scores=np.full(3, 0.5))
+    grasps.poses[:, 0, 3] = [0.0, 0.05, -0.05]
+    pol = TeacherPolicy(net)
+    pol.reset(_dummy_obs(0), grasps, (0.12, 0.09, 0.08))
+    with torch.no_grad():
+        net.pointer_head[-1].bias[6] = 50.0                        # gate open
+        pol.act(_dummy_obs(1))
+        k = pol.last_pointer
+        other = (k + 1) % 3
+        pol.last_pointer = other                                   # as if it had been going there
+        alpha = pol.net.pointer(as_batch_(pol.featurizer(_dummy_obs(2))))["alpha"][0]
+        pol.act(_dummy_obs(2))
+    assert alpha[other] < alpha[k] < pol.switch_ratio * alpha[other]  # untrained: near-uniform
+    assert pol.last_pointer == other, "a weight less than twice the current one's does not switch"
+    pol.switch_ratio = 1.0                                         # no hysteresis: the argmax
+    with torch.no_grad():
+        pol.last_pointer = other
+        pol.act(_dummy_obs(3))
+    assert pol.last_pointer == k
+
+
+def as_batch_(f):
+    from learning.policies import as_batch
+
+    return as_batch(f)
