@@ -14,28 +14,39 @@ oracle reaches a held-out R² of 0.13–0.21 on the hand's Δp and below 0.25 on
     k = argmax_i α_i                    (in training: the expert's candidate)
     [o_pre, o_grasp, gate, stage, r] = π_P([φ_o(f_o), s, e, ξ, z_g, g_k, h_k, gate⁻, stage⁻])
 
-with ``h_k`` the hand in candidate ``k``'s frame (``hand_in_candidate``) and the previous step's
-gate and stage as 0/1 (the expert's in training): the expert is a state machine, and whether it
-is past its alignment or its pre-grasp is not in the current state alone (without them the
-gate flickered open and shut from one step to the next, 33 cm from the pre-grasp). While
-``σ(gate) > ½`` the hand's part of the command (Δp, ΔRPY) moves toward candidate ``k`` in its
-rotation, shifted in its frame by ``0.1·o_pre`` m (its pre-grasp) or, while ``σ(stage) > ½``,
-by ``0.1·o_grasp`` m at most ``grasp_speed`` per step (the slow final advance, then the
-close) (``learning.features.pointer_command``), and the gripper and base commands are
-``tanh r``; otherwise ``u`` is the command. Trained with cross-entropy of the attention logits
-on the expert's candidate, MSE on the labelled stage's offset and on (g, v, ω), BCE on the gate
-and the stage (``learning.dagger.pointer_loss``). Its own (g, v, ω): the direct head, trained
-on every step, let the base creep backwards at 1–4 cm/s while the hand sought its pre-grasp
-(the expert stands still there).
+with ``h_k`` the hand in candidate ``k``'s frame (``hand_in_candidate``) and the previous
+step's gate and stage as 0/1 (the expert's in training). While ``σ(gate) > ½`` the hand's part
+of the command (Δp, ΔRPY) moves toward candidate ``k`` in its rotation, shifted in its frame by
+``0.1·o_pre`` m (its pre-grasp) or, while ``σ(stage) > ½``, by ``0.1·o_grasp`` m at most
+``grasp_speed`` per step (the slow final advance, then the close)
+(``learning.features.pointer_command``), and the gripper and base commands are ``tanh r``;
+otherwise ``u`` is the command. The attention then both conditions the command and names the
+grasp. Trained with cross-entropy of the attention logits on the expert's candidate, MSE on the
+labelled stage's offset and on (g, v, ω), BCE on the gate and the stage
+(``learning.dagger.pointer_loss``). Why each piece (each seen in traces of a trained model):
+
+- offsets per stage, not one regressed offset: the expert's pre-grasp sits ~10 cm back along
+  the approach and its grasp at ~0, and one regression averaged the two near the switch;
+- ``h_k``: whether the hand stands at the pre-grasp is then near-linear in the inputs;
+- the previous gate and stage: the expert is a state machine, and whether it is past its
+  alignment or its pre-grasp is not in the current state alone (without them the gate
+  flickered open and shut from one step to the next, 33 cm from the pre-grasp);
+- its own (g, v, ω): the direct head, trained on every step, let the base creep backwards at
+  1–4 cm/s while the hand sought its pre-grasp (the expert stands still there).
+
+Benched (flat, seen objects, level ``none``, 30 episodes): 0 % and 3.3 % for checkpoints of
+``configs/learning/teacher_cpu_pointer.json`` (the classical oracle: 93 %): the pointer brings
+the hand to the pre-grasp, the learned gate and stage do not reproduce the oracle's phase
+switches (``docs/results/bench-2026-12-14-s5-teacher/``).
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two
 rotation columns, Gram–Schmidt), trained with MSE on the expert's target pose of every step
 (``ptr_free``). The direct head integrates its own increments: while walking to the table its
-small rotation errors accumulated into the goal until the arm faulted or hit the table. Offsets per stage, not one regressed offset:
-the expert's pre-grasp sits ~10 cm back along the approach and its grasp at ~0, and one
-regression averaged the two near the switch. The attention then both conditions the command
-and names the grasp.
+small rotation errors accumulated into the goal until the arm faulted or hit the table. No
+gain measured: after 6 DAgger iterations 0 % with it (26 timeouts, 2 tilts, 2 controller
+faults of 30) and 0 % without (27 timeouts, 2 controller faults, 1 object fallen); the faults
+fell with the DAgger iterations (6–10 after two), not with the head.
 
 ``pooling="mean"`` is the ablation without grasp attention: α uniform over the valid
 candidates (the same projections and head, no state conditioning). A separate critic MLP on
