@@ -420,8 +420,8 @@ def test_importing_learning_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.parametrize("name", ["teacher", "student"])
-def test_shipped_checkpoints_load_and_act(name):
+@pytest.mark.parametrize("name,kind", [("teacher", "teacher"), ("student", "student"), ("teacher_pointer", "teacher")])
+def test_shipped_checkpoints_load_and_act(name, kind):
     """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
     its JSON names the command that made it, and it returns a bounded 9-D action."""
     from devigrasp.bench.runner import shipped_checkpoint
@@ -429,24 +429,11 @@ def test_shipped_checkpoints_load_and_act(name):
 
     path = shipped_checkpoint(name)
     assert path is not None, f"assets/models/{name}.pt is not shipped"
-    pol = load_policy(name, str(path))
+    pol = load_policy(kind, str(path))
     doc = json.loads(path.with_suffix(".json").read_text())
-    assert doc["kind"] == name and doc["meta"]["command"].startswith(f"devigrasp train {name} ")
-    P = np.eye(4)
-    grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
-    pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))
-    for t in range(3):
-        a = pol.act(_dummy_obs(t))
-        assert a.shape == (9,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
-
-
-def test_shipped_pointer_teacher_loads_and_acts():
-    from learning.policies import load_policy
-
-    path = ROOT / "assets" / "models" / "teacher_pointer.pt"
-    pol = load_policy("teacher", str(path))
-    doc = json.loads(path.with_suffix(".json").read_text())
-    assert doc["config"]["head"] == "pointer" and "teacher_cpu_pointer.json" in doc["meta"]["command"]
+    assert doc["kind"] == kind and doc["meta"]["command"].startswith(f"devigrasp train {kind} ")
+    if name == "teacher_pointer":
+        assert doc["config"]["head"] == "pointer" and "teacher_cpu_pointer.json" in doc["meta"]["command"]
     P = np.eye(4)
     grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
     pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))
@@ -649,3 +636,19 @@ def as_batch_(f):
     from learning.policies import as_batch
 
     return as_batch(f)
+
+
+def test_pointer_rpy_delta_is_the_classical_policys():
+    """``learning`` may not import the simulator side, so ``learning.features.rpy_delta`` is its
+    own copy of the classical policy's ``_rpy_delta``: they must agree, gimbal lock included."""
+    from controllers.model import rpy_to_matrix
+    from devigrasp.policies.classical import _rpy_delta
+    from learning.features import rpy_delta
+
+    rng = np.random.default_rng(0)
+    for i in range(300):
+        r = rng.uniform(-3.0, 3.0, 3)
+        if i % 3 == 0:
+            r[1] = math.pi / 2 - rng.uniform(0.0, 1e-3)
+        R, goal = rpy_to_matrix(*r), rng.uniform(-3.0, 3.0, 3)
+        assert np.allclose(rpy_delta(goal, R), _rpy_delta(goal, R), atol=1e-12)
