@@ -32,9 +32,9 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import math
 import multiprocessing as mp
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -219,7 +219,7 @@ class Worker:
         recording the learner kind's features and the expert's label at every step."""
         import torch
 
-        from learning.features import StudentFeaturizer, TeacherFeaturizer, pointer_offset
+        from learning.features import StudentFeaturizer, TeacherFeaturizer
         from learning.policies import StudentPolicy, TeacherPolicy
 
         from .episode import get_task
@@ -263,7 +263,7 @@ class Worker:
                 label = np.asarray(expert.act(obs), np.float32)
                 f["label"] = label
                 if pointer_labels:
-                    f.update(self._pointer_label(obs, f, expert.grasp_aim, pointer_offset))
+                    f.update(self._pointer_label(obs, f, expert.grasp_aim))
                     f["ptr_free"] = self._free_label(obs, expert.hand_target)
                 a = label if mine is None or rng.random() < beta else mine
                 n_expert += int(a is label)
@@ -280,9 +280,11 @@ class Worker:
         return {"episode": ep, "stats": stats}
 
     @staticmethod
-    def _pointer_label(obs, f: dict, aim, pointer_offset) -> dict:
+    def _pointer_label(obs, f: dict, aim) -> dict:
         """``ptr_index`` (−1: none), ``ptr_offset`` (3) [m], ``ptr_stage`` (0 pre-grasp, 1 grasp)
         of one step (``learning.dagger.POINTER_KEYS``)."""
+        from learning.features import pointer_offset
+
         index, offset, stage = -1, np.zeros(3, np.float32), 0.0
         if aim is not None and aim[0] < len(f["G_mask"]) and f["G_mask"][aim[0]] > 0.5:
             o = pointer_offset(f["G"][aim[0]], np.linalg.inv(obs.arm_base_world) @ aim[1])

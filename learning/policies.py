@@ -19,7 +19,13 @@ import numpy as np
 import torch
 
 from . import checkpoint as ckpt
-from .features import StudentFeaturizer, TeacherFeaturizer, pointer_command, rotation_from_6d, target_command
+from .features import (
+    StudentFeaturizer,
+    TeacherFeaturizer,
+    pointer_command,
+    rotation_from_6d,
+    target_command,
+)
 
 _CACHE: dict = {}
 
