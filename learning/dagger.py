@@ -133,9 +133,9 @@ TEACHER_KEYS = ("f_o", "s", "e", "xi", "G", "G_mask")
 
 POINTER_KEYS = ("ptr_index", "ptr_offset", "ptr_stage", "ptr_free")
 """Per-step pointer labels (``head="pointer"``): the expert's candidate index (−1: the hand
-was not driven to a candidate), the target's offset in that candidate's frame (3) [m], and
-its stage (0: the pre-grasp, 1: the grasp pose, approached slowly and closed on), and the pose
-the expert moved the hand's goal toward, in the arm-base frame (9: position [m], first two
+was not driven to a candidate); the target's offset in that candidate's frame (3) [m]; its
+stage (0: the pre-grasp, 1: the grasp pose, approached slowly and closed on); the pose the
+expert moved the hand's goal toward, in the arm-base frame (9: position [m], first two
 rotation columns; the goal itself where it held still)."""
 
 
@@ -145,7 +145,8 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
     units of ``offset_scale`` [m] (1 cm → 1) of the labelled stage's offset and MSE of the
     gripper and base commands (``label[:, 6:9]``), each over the steps with a candidate; BCE
     of the gate over all steps; with a free-target head, MSE of its pose on the expert's
-    (position in ``offset_scale`` units, 10 × the rotation columns') over all steps. Returns ``(loss, parts)``."""
+    (position in ``offset_scale`` units, 10 × the rotation columns') over all steps.
+    Returns ``(loss, parts)``."""
     idx = batch["ptr_index"].long()
     on = idx >= 0
     gate = torch.nn.functional.binary_cross_entropy_with_logits(out["gate"], on.float())
