@@ -170,12 +170,9 @@ class GraspAttention(nn.Module):
             logits = (k @ q.unsqueeze(-1)).squeeze(-1) / math.sqrt(self.d)
         return logits.masked_fill(~(mask > 0.5), float("-inf"))
 
-    def weights(self, x: torch.Tensor, G: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """α (B, N): zero on masked candidates; uniform over none when all are masked."""
-        return _masked_softmax(self.logits(x, G, mask))
-
     def pool(self, x, G, mask):
-        """``(z_g, α, logits)``."""
+        """``(z_g, α, logits)``; α (B, N) is zero on masked candidates (all zero in a row with
+        none valid)."""
         logits = self.logits(x, G, mask)
         alpha = _masked_softmax(logits)
         z = (alpha.unsqueeze(-1) * self.W_v(G)).sum(dim=1)
@@ -221,8 +218,10 @@ class TeacherNet(nn.Module):
         (B, N) attention logits (−inf on invalid candidates), "index" (B,) the candidate the
         offsets refer to, "offset_pre", "offset_grasp" (B, 3) [m], "gate" (B,), "stage" (B,),
         "rest" (B, 3) the gripper and base commands (g, v, ω) in [-1, 1]}`` (gate and stage as
-        logits); with ``free_target`` also ``"free_p" (B, 3)`` [m] and ``"free_r6" (B, 6)``. ``index`` (B,) names the
-        candidate (training: the expert's; −1 entries and None: argmax α)."""
+        logits); with ``free_target`` also ``"free_p" (B, 3)`` [m] and ``"free_r6" (B, 6)``.
+        ``index`` (B,) names the candidate (training: the expert's; −1 entries and None:
+        argmax α); ``prev`` (B, 2) is the previous step's (gate open, grasp stage) as 0/1 (None:
+        zeros, as at an episode's start)."""
         if self.pointer_head is None:
             raise ValueError("this teacher has no pointer head (config head='direct')")
         x = self._state(obs)

@@ -639,11 +639,15 @@ def as_batch_(f):
 
 
 def test_pointer_rpy_delta_is_the_classical_policys():
-    """``learning`` may not import the simulator side, so ``learning.features.rpy_delta`` is its
-    own copy of the classical policy's ``_rpy_delta``: they must agree, gimbal lock included."""
+    """``learning`` may not import the simulator side, so ``learning.features.rpy_delta`` and
+    ``COMMAND_SCALE`` are its own copies of the classical policy's ``_rpy_delta`` and the task's
+    ``ACTION_SCALE``: they must agree (the rotations at gimbal lock included)."""
     from controllers.model import rpy_to_matrix
     from devigrasp.policies.classical import _rpy_delta
-    from learning.features import rpy_delta
+    from devigrasp.task import ACTION_SCALE
+    from learning.features import COMMAND_SCALE, rpy_delta
+
+    assert np.array_equal(COMMAND_SCALE, ACTION_SCALE)
 
     rng = np.random.default_rng(0)
     for i in range(300):
