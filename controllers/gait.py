@@ -55,8 +55,16 @@ class GaitConfig:
     """[m/s²] ramp of the forward velocity reference"""
     yaw_accel: float = 2.0
     """[rad/s²] ramp of the yaw-rate reference"""
-    start_threshold: float = 1e-3
-    """|v| [m/s] or |ω| [rad/s] above which the robot trots"""
+    start_threshold: float = 0.01
+    """|v| [m/s] above which the robot trots; below it and ``start_threshold_omega`` it stands.
+    A command deadband: a learned policy never outputs an exact zero, and at the former 1e-3
+    (both) its creep of a few mm/s and a few cm/s of yaw kept the robot trotting in place while
+    the hand sought a pre-grasp, which shook the arm base by ±1 cm laterally and in height
+    (measured in a pointer teacher's trace, flat ground): no 1 cm pose tolerance was ever met.
+    The classical policies command exact zeros, and speeds well above both while they walk
+    (their approach hands over to the alignment at ≥ 0.018 m/s or ≥ 0.12 rad/s)."""
+    start_threshold_omega: float = 0.05
+    """|ω| [rad/s] above which the robot trots (see ``start_threshold``)"""
     leash_pos: float = 0.05
     """[m] the base reference never runs further ahead of the measured base"""
     leash_yaw: float = 0.1
@@ -71,6 +79,9 @@ class GaitConfig:
             raise ConfigError(f"offsets needs one phase per leg (4), got {self.offsets}")
         if not 0.0 <= self.xy_delay < self.apex_at < 1.0:
             raise ConfigError(f"need 0 <= xy_delay < apex_at < 1, got {self.xy_delay}, {self.apex_at}")
+        if self.start_threshold < 0 or self.start_threshold_omega < 0:
+            raise ConfigError(f"start thresholds must be >= 0, got {self.start_threshold}, "
+                              f"{self.start_threshold_omega}")
 
     @property
     def swing_time(self) -> float:
@@ -263,7 +274,7 @@ class GaitScheduler:
         a, b = cfg.accel * dt, cfg.yaw_accel * dt
         self.v += min(a, max(-a, v_cmd - self.v))
         self.omega += min(b, max(-b, omega_cmd - self.omega))
-        moving = abs(v_cmd) > cfg.start_threshold or abs(omega_cmd) > cfg.start_threshold
+        moving = abs(v_cmd) > cfg.start_threshold or abs(omega_cmd) > cfg.start_threshold_omega
         still = abs(self.v) < 0.02 and abs(self.omega) < 0.05
         # clock
         if self.trotting:

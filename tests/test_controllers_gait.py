@@ -55,6 +55,25 @@ def test_stand_trot_stand_switches_only_in_all_stance_windows():
     assert g.all_stance()
 
 
+def test_command_deadband_keeps_a_creeping_command_standing():
+    """Below the deadband (a learned policy's creep: 5 mm/s and 0.04 rad/s) the robot stands;
+    a command above either threshold starts the trot, and a creep after walking stops it."""
+    feet = NOMINAL + [0, 0, 0.04]
+    g = _scheduler()
+    for _ in range(100):
+        g.update(0.005, -0.04, g.base_ref.copy(), g.yaw_ref, np.zeros(2), feet)
+    assert not g.trotting and g.v == 0.0 and g.omega == 0.0
+    for v, w in ((0.02, 0.0), (0.0, 0.06)):
+        g = _scheduler()
+        g.update(v, w, g.base_ref.copy(), g.yaw_ref, np.zeros(2), feet)
+        assert g.trotting
+        for _ in range(200):
+            g.update(0.004, 0.03, g.base_ref.copy(), g.yaw_ref, np.zeros(2), feet)
+        assert not g.trotting
+    with pytest.raises(ConfigError, match="start thresholds"):
+        GaitConfig(start_threshold_omega=-0.1)
+
+
 def test_trot_pairs_are_diagonal():
     g = _scheduler()
     g.trotting = True
