@@ -171,8 +171,12 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
 
 
 def previous_pointer(episode: dict) -> np.ndarray:
-    """(T, 2) the previous step's (gate open, grasp stage) of an episode's pointer labels
-    (zeros at its first step): the ``prev`` input of ``TeacherNet.pointer``."""
+    """(T, 2) the ``prev`` input of ``TeacherNet.pointer`` at each step of an episode: its
+    recorded ``ptr_prev`` (the learner's own previous gate and stage in a DAgger rollout,
+    ``devigrasp.train``), else the previous step's (gate open, grasp stage) of its pointer
+    labels (zeros at its first step)."""
+    if "ptr_prev" in episode:
+        return np.asarray(episode["ptr_prev"], np.float32).reshape(-1, 2)
     on = (np.asarray(episode["ptr_index"]) >= 0).astype(np.float32)
     stage = np.asarray(episode["ptr_stage"], np.float32) * on
     prev = np.zeros((len(on), 2), np.float32)
@@ -205,7 +209,7 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
             batch = {k: flat[k][idx] for k in keys}
             obs = {k: batch[k] for k in TEACHER_KEYS}
             if pointer:
-                # the offsets of the expert's candidate, after the expert's previous gate and stage
+                # the offsets of the expert's candidate, after the previous gate and stage
                 out = net.pointer(obs, index=batch["ptr_index"], prev=batch["ptr_prev"])
                 u = out["u"]
             else:

@@ -22,10 +22,12 @@ from . import checkpoint as ckpt
 from .features import (
     StudentFeaturizer,
     TeacherFeaturizer,
+    candidate_frame,
     pointer_command,
     rotation_from_6d,
     target_command,
 )
+from .teacher import STAGE_RULES
 
 _CACHE: dict = {}
 
@@ -52,6 +54,18 @@ class TeacherPolicy:
     switch_ratio = 2.0
     """Pointer head: the hand leaves its candidate for the attention's new argmax only when
     that one's weight is at least this many times the current one's."""
+    stage_rule: str | None = None
+    """Pointer head: how the stage switches from the pre-grasp to the final advance (None:
+    the checkpoint's ``TeacherConfig.stage_rule``). ``"learned"``: ``σ(stage) > ½`` at every
+    step. ``"latch"``: the same, but once on it stays on while the gate stays open on the
+    same candidate (the expert never returns to its pre-grasp without a retreat).
+    ``"arrive"``: ``"latch"``, and it also switches on when the hand stands at the pointed
+    pre-grasp: the goal within 1 mm of it and the measured hand within ``arrive_tolerance``,
+    the classical expert's own rule. Measured on one checkpoint (the 30 episodes of the
+    issue's cell, level none): learned 0 %, arrive 13.3 %: the learned stage rarely switched."""
+    arrive_tolerance = (0.016, 0.24)
+    """``stage_rule="arrive"``: position [m] and rotation [rad] tolerance (the classical
+    policy's twice ``position_tolerance`` and ``rotation_tolerance``)."""
 
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
@@ -75,7 +89,7 @@ class TeacherPolicy:
             u, alpha = self.net(as_batch(f))
             self.last_alpha = alpha[0].numpy()
             return u[0].numpy().astype(np.float64)
-        prev = torch.tensor([[float(self.last_pointer is not None), float(self._last_stage)]])
+        prev = torch.tensor([self.pointer_state])
         batch = as_batch(f)
         out = self.net.pointer(batch, prev=prev)
         k = int(out["index"][0])
@@ -88,9 +102,16 @@ class TeacherPolicy:
         alpha = self.last_alpha = out["alpha"][0].numpy()
         u = out["u"][0].numpy().astype(np.float64)
         pointer, grasp = None, False
+        rule = self.stage_rule or self.net.config.stage_rule
+        if rule not in STAGE_RULES:
+            raise ValueError(f"unknown stage_rule {rule!r}; valid: {', '.join(STAGE_RULES)}")
         if float(out["gate"][0]) > 0.0 and f["G_mask"].any():
             pointer = int(out["index"][0])  # argmax α (never a padded candidate)
             grasp = float(out["stage"][0]) > 0.0
+            if rule != "learned" and pointer == self.last_pointer:
+                grasp = grasp or self._last_stage
+                if rule == "arrive" and not grasp:
+                    grasp = self._arrived(f, pointer, out["offset_pre"][0].numpy())
             offset = out["offset_grasp" if grasp else "offset_pre"][0].numpy()
             u[:6] = pointer_command(f["G"][pointer], offset, f["xi"], slow=grasp,
                                     grasp_speed=self.net.config.grasp_speed)
@@ -102,6 +123,26 @@ class TeacherPolicy:
             self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
         self.last_pointer, self._last_stage = pointer, grasp
         return u
+
+    @property
+    def pointer_state(self) -> list:
+        """``[gate open, grasp stage]`` (0/1) of the last ``act``: the ``prev`` input of the
+        pointer head at the next step (DAgger records it: ``devigrasp.train``)."""
+        return [float(self.last_pointer is not None), float(self._last_stage)]
+
+    def _arrived(self, f: dict, k: int, offset: np.ndarray) -> bool:
+        """The accumulated goal is within 1 mm of candidate ``k``'s pre-grasp (shifted by
+        ``offset`` in its frame) and the measured hand within ``arrive_tolerance`` of it."""
+        R, p = candidate_frame(f["G"][k])
+        target = p + R @ offset
+        e, xi = np.asarray(f["e"], float), np.asarray(f["xi"], float)
+        x, y = e[3:6], e[6:9]
+        R_ee = np.stack([x, y, np.cross(x, y)], axis=1)
+        cos = (np.trace(R.T @ R_ee) - 1.0) / 2.0
+        angle = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        return (float(np.linalg.norm(xi[0:3] - target)) < 1e-3
+                and float(np.linalg.norm(e[0:3] - target)) < self.arrive_tolerance[0]
+                and angle < self.arrive_tolerance[1])
 
 
 class StudentPolicy:

@@ -65,6 +65,10 @@ from torch import nn
 from .features import N_E, N_FO, N_G, N_S, N_XI_TEACHER
 
 
+STAGE_RULES = ("learned", "latch", "arrive")
+"""How a pointer-head policy switches to the final advance (``TeacherPolicy.stage_rule``)."""
+
+
 @dataclass(frozen=True)
 class TeacherConfig:
     d: int = 64
@@ -82,6 +86,9 @@ class TeacherConfig:
     """``"direct"`` (the paper: the head's 9-D command) or ``"pointer"`` (module docstring)."""
     grasp_speed: float = 0.012
     """[m/step] cap of the pointer head's slow final advance (the classical ``grasp_speed``)."""
+    stage_rule: str = "arrive"
+    """Pointer head only: how the policy switches from the pre-grasp to the final advance
+    (``learning.policies.TeacherPolicy.stage_rule``: ``"learned"``, ``"latch"``, ``"arrive"``)."""
     free_target: bool = False
     """Pointer head only: while the gate is shut, the hand's command moves toward a pose the
     ``target_head`` predicts (position, two rotation columns, arm-base frame) instead of the
@@ -92,6 +99,8 @@ class TeacherConfig:
             raise ValueError(f"unknown pooling {self.pooling!r}; valid: attention, mean")
         if self.head not in ("direct", "pointer"):
             raise ValueError(f"unknown head {self.head!r}; valid: direct, pointer")
+        if self.stage_rule not in STAGE_RULES:
+            raise ValueError(f"unknown stage_rule {self.stage_rule!r}; valid: {', '.join(STAGE_RULES)}")
         if self.free_target and self.head != "pointer":
             raise ValueError("free_target needs head='pointer'")
         if self.head == "pointer" and self.pooling != "attention":

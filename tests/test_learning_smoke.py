@@ -65,3 +65,30 @@ def test_shipped_configs_load():
     for p in paths:
         cfg = load_config(p, p.name.split("_")[0])
         assert cfg.dagger.iterations >= 1
+
+
+def test_dagger_rollout_records_the_learners_own_pointer_memory():
+    """The pointer head's ``prev`` input in a DAgger rollout is the learner's own previous gate
+    and stage (here a learner whose gate never opens: zeros while the oracle's labels point),
+    and the expert's previous labels when no learner runs."""
+    import numpy as np
+    import torch
+
+    from devigrasp.train import TrainConfig, Worker, _state_bytes
+    from learning import checkpoint as ckpt
+    from learning.dagger import previous_pointer
+
+    model = {"head": "pointer", "hidden": [16], "d": 8, "d_g": 8, "d_o": 4}
+    cfg = TrainConfig.from_dict({"kind": "teacher", "max_steps": 40, "model": model,
+                                 "dagger": {"iterations": 1, "episodes": 1}, "ppo": {"iterations": 0}})
+    net = ckpt.build("teacher", model)
+    with torch.no_grad():
+        net.pointer_head[-1].bias[6] = -50.0                     # the gate never opens
+    worker = Worker(cfg)
+    shut = worker.episode(3, "box_cube_050", beta=0.99, learner=_state_bytes(net), model_cfg=model)["episode"]
+    assert (shut["ptr_index"] >= 0).any(), "the oracle reached its pre-grasp within 40 steps"
+    assert not shut["ptr_prev"].any()
+    alone = worker.episode(3, "box_cube_050", beta=1.0, learner=None, model_cfg=model)["episode"]
+    on = (alone["ptr_index"] >= 0).astype(np.float32)
+    assert on.any() and np.array_equal(alone["ptr_prev"][1:, 0], on[:-1])
+    assert np.array_equal(alone["ptr_prev"], previous_pointer({k: v for k, v in alone.items() if k != "ptr_prev"}))

@@ -577,6 +577,82 @@ def test_previous_pointer_shifts_the_labels_by_one_step():
 
     ep = {"ptr_index": np.array([-1, 3, 3, 3, -1]), "ptr_stage": np.array([0.0, 0.0, 1.0, 1.0, 1.0])}
     assert previous_pointer(ep).tolist() == [[0, 0], [0, 0], [1, 0], [1, 1], [1, 1]]
+    # a DAgger rollout records the learner's own memory, which wins over the labels
+    ep["ptr_prev"] = np.zeros((5, 2), np.float32)
+    assert previous_pointer(ep).tolist() == [[0, 0]] * 5
+
+
+def _pointer_policy_at_pregrasp(rule):
+    """A pointer policy with one top-down candidate 10 cm under the hand and its goal; the
+    head's pre-grasp offset is −10 cm along the approach (so the hand stands on it), its stage
+    logit shut."""
+    from learning.policies import TeacherPolicy
+
+    torch.manual_seed(0)
+    net = TeacherNet(TeacherConfig(head="pointer", hidden=(16,), d=8, d_g=8, d_o=4, stage_rule=rule))
+    grasps = SimpleNamespace(poses=np.eye(4)[None].copy(), widths=np.full(1, 0.04), scores=np.full(1, 0.5))
+    grasps.poses[0, :3, :3] = [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]  # approach −z (top-down)
+    obs = _dummy_obs(0)
+    # the candidate at the EE's xy, 10 cm below it (object frame = arm-base frame shifted)
+    obs.object_pose_world = obs.arm_base_world @ _translation((0.3, 0.0, 0.1))
+    obs.ee_pose_arm_base = np.eye(4)
+    obs.ee_pose_arm_base[:3, :3] = grasps.poses[0, :3, :3]
+    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.2]
+    obs.ee_goal = np.array([0.3, 0.0, 0.2, math.pi, 0.0, -math.pi / 2])
+    pol = TeacherPolicy(net)
+    pol.reset(obs, grasps, (0.05, 0.05, 0.05))
+    head = net.pointer_head[-1]
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.zero_()
+        head.bias[0] = -1.0                                       # o_pre = (−0.1, 0, 0) m: 10 cm back
+        head.bias[6] = 50.0                                       # gate open
+        head.bias[7] = -50.0                                      # learned stage: pre-grasp
+    return pol, obs
+
+
+def _translation(p):
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+def test_pointer_stage_rules_switch_to_the_final_advance():
+    """``learned`` keeps the head's shut stage; ``arrive`` switches when the goal and the hand
+    stand on the pointed pre-grasp (from the second step on the same candidate) and, like
+    ``latch``, stays switched when the head's stage logit says otherwise."""
+    from learning.policies import TeacherPolicy
+
+    for rule, expect in (("learned", [False, False]), ("latch", [False, False]), ("arrive", [False, True])):
+        pol, obs = _pointer_policy_at_pregrasp(rule)
+        with torch.no_grad():
+            got = []
+            for step in (1, 2):
+                obs.step = step
+                pol.act(obs)
+                got.append(pol._last_stage)
+        assert pol.last_pointer == 0 and got == expect, rule
+    # latched: a stage once on stays on while the gate stays open on the same candidate
+    for rule, stays in (("learned", False), ("latch", True)):
+        pol, obs = _pointer_policy_at_pregrasp(rule)
+        with torch.no_grad():
+            pol.net.pointer_head[-1].bias[7] = 50.0
+            pol.act(obs)
+            pol.net.pointer_head[-1].bias[7] = -50.0
+            pol.act(obs)
+        assert pol._last_stage is stays, rule
+    pol, obs = _pointer_policy_at_pregrasp("arrive")
+    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.22]                # 2 cm above: beyond 16 mm
+    with torch.no_grad():
+        pol.act(obs)
+        pol.act(obs)
+    assert pol._last_stage is False
+    pol.stage_rule = "sometimes"
+    with pytest.raises(ValueError, match="valid: learned, latch, arrive"):
+        pol.act(obs)
+    with pytest.raises(ValueError, match="valid: learned, latch, arrive"):
+        TeacherConfig(head="pointer", stage_rule="sometimes")
+    assert TeacherPolicy.arrive_tolerance == (0.016, 0.24)
 
 
 def test_free_target_head_moves_the_goal_toward_its_pose_while_the_gate_is_shut():
