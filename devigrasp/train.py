@@ -270,7 +270,7 @@ class Worker:
                 label = np.asarray(expert.act(obs), np.float32)
                 f["label"] = label
                 if pointer_labels:
-                    f.update(self._pointer_label(obs, f, expert.grasp_aim))
+                    f.update(self._pointer_label(obs, f, expert.grasp_aim, getattr(expert, "grasp_targets", None)))
                     f["ptr_free"] = self._free_label(obs, expert.hand_target)
                     on = float(f["ptr_index"] >= 0)
                     expert_prev = np.array([on, on * f["ptr_stage"]], np.float32)
@@ -289,17 +289,26 @@ class Worker:
         return {"episode": ep, "stats": stats}
 
     @staticmethod
-    def _pointer_label(obs, f: dict, aim) -> dict:
+    def _pointer_label(obs, f: dict, aim, targets=None) -> dict:
         """``ptr_index`` (−1: none), ``ptr_offset`` (3) [m], ``ptr_stage`` (0 pre-grasp, 1 grasp)
-        of one step (``learning.dagger.POINTER_KEYS``)."""
+        of one step, and ``ptr_pair`` (6) [m] / ``ptr_pair_valid`` (2): both stages' offsets
+        (pre-grasp, grasp) from the expert's ``grasp_targets`` (``learning.dagger.POINTER_KEYS``)."""
         from learning.features import pointer_offset
 
         index, offset, stage = -1, np.zeros(3, np.float32), 0.0
+        pair, valid = np.zeros(6, np.float32), np.zeros(2, np.float32)
         if aim is not None and aim[0] < len(f["G_mask"]) and f["G_mask"][aim[0]] > 0.5:
-            o = pointer_offset(f["G"][aim[0]], np.linalg.inv(obs.arm_base_world) @ aim[1])
+            T_ab_inv = np.linalg.inv(obs.arm_base_world)
+            o = pointer_offset(f["G"][aim[0]], T_ab_inv @ aim[1])
             if o is not None:  # None: the target is not in that candidate's rotation
                 index, offset, stage = aim[0], o, float(aim[2] == "grasp")
-        return {"ptr_index": np.int64(index), "ptr_offset": offset, "ptr_stage": np.float32(stage)}
+                if targets is not None and targets[0] == index:
+                    for i, T in enumerate(targets[1:]):
+                        o_i = pointer_offset(f["G"][index], T_ab_inv @ T)
+                        if o_i is not None:
+                            pair[3 * i:3 * i + 3], valid[i] = o_i, 1.0
+        return {"ptr_index": np.int64(index), "ptr_offset": offset, "ptr_stage": np.float32(stage),
+                "ptr_pair": pair, "ptr_pair_valid": valid}
 
     @staticmethod
     def _free_label(obs, T_world_target) -> np.ndarray:

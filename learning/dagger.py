@@ -138,11 +138,20 @@ stage (0: the pre-grasp, 1: the grasp pose, approached slowly and closed on); th
 expert moved the hand's goal toward, in the arm-base frame (9: position [m], first two
 rotation columns; the goal itself where it held still)."""
 
+POINTER_PAIR_KEYS = ("ptr_pair", "ptr_pair_valid")
+"""Optional pointer labels (episodes recorded since they were added): both stages' offsets
+(pre-grasp, grasp: 6) [m] of the expert's plan at every step with a candidate, and which of the
+two are valid (2). With them both offsets are trained at every such step, not only the labelled
+stage's: a policy that switches stage by its own rule (``TeacherPolicy.stage_rule``) a step
+before the expert does reads a grasp offset it was trained on."""
+
 
 def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[torch.Tensor, dict]:
     """Loss of a pointer head's output ``out`` (``TeacherNet.pointer``) on the expert's labels:
     cross-entropy of the attention logits on the expert's candidate, BCE of the stage, MSE in
-    units of ``offset_scale`` [m] (1 cm → 1) of the labelled stage's offset and MSE of the
+    units of ``offset_scale`` [m] (1 cm → 1) of the labelled stage's offset (of both stages'
+    valid offsets, summed over the stage pair and averaged over the valid ones, when the batch
+    holds ``POINTER_PAIR_KEYS``) and MSE of the
     gripper and base commands (``label[:, 6:9]``), each over the steps with a candidate; BCE
     of the gate over all steps; with a free-target head, MSE of its pose on the expert's
     (position in ``offset_scale`` units, 10 × the rotation columns') over all steps.
@@ -155,8 +164,14 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
     if on.any():
         ce = torch.nn.functional.cross_entropy(out["logits"][on], idx[on])
         stage = batch["ptr_stage"][on]
-        offsets = torch.where(stage[:, None] > 0.5, out["offset_grasp"][on], out["offset_pre"][on])
-        off = (((offsets - batch["ptr_offset"][on]) / offset_scale) ** 2).sum(-1).mean()
+        if "ptr_pair" in batch:
+            both = torch.cat([out["offset_pre"][on], out["offset_grasp"][on]], dim=-1)
+            err = (((both - batch["ptr_pair"][on]) / offset_scale) ** 2).reshape(-1, 2, 3).sum(-1)
+            valid = batch["ptr_pair_valid"][on]
+            off = (err * valid).sum() / valid.sum().clamp(min=1.0)
+        else:
+            offsets = torch.where(stage[:, None] > 0.5, out["offset_grasp"][on], out["offset_pre"][on])
+            off = (((offsets - batch["ptr_offset"][on]) / offset_scale) ** 2).sum(-1).mean()
         st = torch.nn.functional.binary_cross_entropy_with_logits(out["stage"][on], stage)
         rest = ((out["rest"][on] - batch["label"][on, 6:9]) ** 2).sum(-1).mean()
         loss = loss + ce + off + st + rest
@@ -192,6 +207,8 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
     pointer = getattr(net, "pointer_head", None) is not None
     keys = TEACHER_KEYS + ("label",) + (POINTER_KEYS if pointer else ())
     missing = [k for k in keys if data.episodes and k not in data.episodes[0]]
+    if pointer and data.episodes and all(k in e for e in data.episodes for k in POINTER_PAIR_KEYS):
+        keys = keys + POINTER_PAIR_KEYS
     if missing:
         raise ValueError(f"the episodes lack {missing}: a pointer head needs episodes labelled by "
                          f"the classical expert with its candidate (devigrasp.train)")

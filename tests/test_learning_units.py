@@ -500,6 +500,14 @@ def test_pointer_loss_hand_computed():
     assert math.isclose(parts["offset"], 1.0, rel_tol=1e-5) and math.isclose(parts["stage"], math.log(2), rel_tol=1e-6)
     assert math.isclose(parts["rest"], 1.01, rel_tol=1e-6)
     assert math.isclose(loss.item(), 2 * math.log(2) - math.log(0.75) + 1.0 + 1.01, rel_tol=1e-5)
+    # with both stages' offsets labelled: row 0's pre-grasp offset (0.5, 0.5, 0.5) m against
+    # (0.5, 0.5, 0.48) → (2 cm)² = 4, its grasp offset 1 cm off → 1; both valid: (4 + 1) / 2.
+    # With the pre-grasp one marked invalid only the grasp one counts: 1.
+    batch["ptr_pair"] = torch.tensor([[0.5, 0.5, 0.48, 0.0, 0.0, 0.0], [9.0] * 6])
+    batch["ptr_pair_valid"] = torch.tensor([[1.0, 1.0], [1.0, 1.0]])
+    assert math.isclose(pointer_loss(out, batch)[1]["offset"], 2.5, rel_tol=1e-4)
+    batch["ptr_pair_valid"] = torch.tensor([[0.0, 1.0], [1.0, 1.0]])
+    assert math.isclose(pointer_loss(out, batch)[1]["offset"], 1.0, rel_tol=1e-4)
 
 
 def test_pointer_teacher_drives_the_hand_to_the_attended_candidate():

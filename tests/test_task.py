@@ -166,6 +166,8 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     assert pol.adopt(obs, others[0]) and pol._plan[4] == others[0] and "adopted" in pol.log[-1]
     pol.act(obs)
     assert pol.grasp_aim[0] == others[0]
+    k, T_pre, T_grasp = pol.grasp_targets                      # both stages' targets of the plan
+    assert k == others[0] and T_pre is pol.grasp_aim[1] and T_grasp is pol._plan[1]
     pol._excluded.add((mine, 0.0))
     assert not pol.adopt(obs, mine) and pol._plan[4] == others[0]
     thm = ClassicalGraspPolicy("thm")

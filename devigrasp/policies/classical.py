@@ -702,6 +702,15 @@ class ClassicalGraspPolicy:
             return int(self._plan[4]), self._aim, "pregrasp"
         return None
 
+    @property
+    def grasp_targets(self) -> tuple | None:
+        """``(candidate index, T_world_pregrasp, T_world_grasp)`` (4×4 each) of the plan
+        whenever ``grasp_aim`` is not None: both stages' targets at every such step, so that a
+        pointer learner's offsets are labelled for the stage it is not in yet too."""
+        if self.grasp_aim is None:
+            return None
+        return int(self._plan[4]), self._plan[2], self._plan[1]
+
     def adopt(self, obs: StepObservation, index: int) -> bool:
         """Switch the pre-grasp to candidate ``index`` (true yaw) when it is reachable and not
         excluded; True if the plan now uses it. Only in the pre-grasp phase, and only for the
