@@ -203,3 +203,40 @@ def test_grasp_demo_smoke(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "steps" in out.stdout and list(tmp_path.glob("*.mp4"))
+
+
+def test_oracle_lifts_an_object_found_in_its_jaws_and_retries_a_drop(task):
+    """DAgger labels stay consistent when a learner drove: jaws holding the object in the
+    pre-grasp make the oracle lift from where the hand is (not open and start over), and jaws
+    that close on nothing during the lift make it give the candidate up and re-plan."""
+    from dataclasses import replace
+
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+
+    obs = task.reset(2)
+    grasps = grasps_for(task.object_spec)
+    pol = ClassicalGraspPolicy("oracle")
+    pol.reset(obs, grasps, task.object_spec.size)
+    for _ in range(80):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            break
+    assert pol.phase == Phase.PREGRASP, pol.log
+    hand = obs.arm_base_world @ obs.ee_pose_arm_base
+    far = replace(obs, gripper_holding=True)                      # holding, but not the object
+    pol.act(far)
+    assert pol.phase in (Phase.PREGRASP, Phase.GRASP)
+    T_obj = np.eye(4)
+    T_obj[:3, 3] = hand[:3, 3] - [0.0, 0.0, 0.5 * task.object_spec.size[2]]  # the hand in its middle
+    held = replace(obs, gripper_holding=True, object_pose_world=T_obj)
+    u = pol.act(held)
+    assert pol.phase == Phase.LIFT and "in the jaws in" in pol.log[-1]
+    assert u[6] == -1.0, "the jaws stay closed"
+    first = pol._lift_path[0]
+    assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"
+    empty = replace(held, gripper_holding=False, gripper_q=0.0)
+    pol.act(empty)
+    assert pol.phase == Phase.LIFT, "one fully closed step is not yet a drop"
+    pol.act(empty)
+    assert pol.phase == Phase.RETREAT and "left the jaws" in pol.log[-1]

@@ -153,6 +153,11 @@ class ClassicalConfig:
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
+    in_hand_distance: float = 0.06
+    """[m] the hand (the EE frame) nearer the object's bounding box than this while the
+    gripper holds something: the object is in the jaws (``_in_hand``; measured in oracle
+    grasps: 0 inside a bottle's box; 4–8 cm from the origin of a hammer, a tea box, a bowl and
+    a mug, whose boxes hold the hand)."""
     grasp_speed: float = 0.012
     """[m/step] the final advance along the approach axis: at the command's 2 cm/step the
     whole-body tracking swung the jaws 1.5 cm sideways on the way down (bowl rims missed)."""
@@ -255,6 +260,7 @@ class ClassicalGraspPolicy:
         self._excluded: set = set()
         self._unreachable = 0
         self._lost_steps = 0
+        self._dropped = 0
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
@@ -615,6 +621,26 @@ class ClassicalGraspPolicy:
         k = 1.0 if tight else 2.0
         return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * k and ang < self.cfg.rotation_tolerance * k
 
+    def _start_lift(self, obs: StepObservation) -> None:
+        """LIFT from the plan's grasp: clear the table straight up first (no twist while the
+        object still rests on it), then swing along the joint-space path to the lift pose."""
+        self.phase = Phase.LIFT
+        self._lift = self._lift_pose(obs)
+        self._lift_path = self._lift_waypoints(obs)
+        self._lift_index = 0
+
+    def _in_hand(self, obs: StepObservation) -> bool:
+        """The gripper holds something (``gripper_holding``) and the hand is within
+        ``in_hand_distance`` of the object's bounding box at its last known pose (object frame:
+        origin under the body's centre on its resting face, z up)."""
+        if not obs.gripper_holding or self.object_world is None:
+            return False
+        hand = np.linalg.inv(self.object_world) @ obs.arm_base_world @ obs.ee_pose_arm_base[:, 3]
+        half = 0.5 * self.size
+        lo, hi = np.array([-half[0], -half[1], 0.0]), np.array([half[0], half[1], self.size[2]])
+        outside = np.maximum(lo - hand[:3], 0.0) + np.maximum(hand[:3] - hi, 0.0)
+        return float(np.linalg.norm(outside)) < self.cfg.in_hand_distance
+
     def _fail_candidate(self, obs: StepObservation, why: str) -> None:
         """Give up the current candidate for this episode: retreat to its pre-grasp, re-plan."""
         self._excluded.add((self._plan[4], self._plan[5]))
@@ -768,6 +794,28 @@ class ClassicalGraspPolicy:
         if T_obj is not None and not holding_phase:
             self.object_world = T_obj
 
+        if not holding_phase and self._in_hand(obs):
+            # the jaws hold the object although this policy never closed them (a DAgger learner
+            # drove the step before): lift from where the hand is, rather than open and start
+            # over. The classical policy alone keeps its jaws open until its CLOSE phase.
+            T_hand = obs.arm_base_world @ obs.ee_pose_arm_base
+            q = self._reach(obs.ee_pose_arm_base, self._q_home)
+            if q is not None:
+                self._plan = (0.0, T_hand, T_hand, 0.0, -1 if self._plan is None else self._plan[4], 0.0, q)
+                self._start_lift(obs)
+                self.log.append(f"{obs.step}: the object is in the jaws in {self.phase.value}: lift")
+                holding_phase = True
+        if self.phase in (Phase.LIFT, Phase.HOLD) and abs(obs.gripper_q) < 0.02:
+            # the jaws closed on nothing: the object slipped out (or a learner opened them)
+            self._dropped += 1
+            if self._dropped >= 2 and self._retries < cfg.max_retries and self._plan[4] >= 0:
+                self._retries += 1
+                self._dropped = 0
+                self._fail_candidate(obs, "the object left the jaws")
+                return self._toward(obs, self._retreat_target, self._open_command())
+        else:
+            self._dropped = 0
+
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         if self.phase == Phase.APPROACH:
             p = (T_ab_inv @ self.object_world)[:3, 3]
@@ -872,12 +920,7 @@ class ClassicalGraspPolicy:
             fully_closed = abs(obs.gripper_q) < 0.02
             if obs.gripper_holding or (self._counter >= cfg.close_steps and not fully_closed
                                        and self._counter >= 2 * cfg.close_steps):
-                self.phase = Phase.LIFT
-                self._lift = self._lift_pose(obs)
-                # clear the table straight up first (no twist while the object still rests
-                # on the table), then swing along the joint-space path to the lift pose
-                self._lift_path = self._lift_waypoints(obs)
-                self._lift_index = 0
+                self._start_lift(obs)
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
