@@ -235,6 +235,12 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_retries_a_drop(task):
     assert u[6] == -1.0, "the jaws stay closed"
     first = pol._lift_path[0]
     assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"
+    # a goal already up the path (a learner lifted faster): the expert's waypoint follows it
+    assert len(pol._lift_path) > 2 and pol._lift_index == 0
+    goal = held.ee_goal.copy()
+    goal[:3] = (np.linalg.inv(held.arm_base_world) @ pol._lift_path[-2])[:3, 3]
+    pol.act(replace(held, ee_goal=goal))
+    assert pol._lift_index >= len(pol._lift_path) - 2
     empty = replace(held, gripper_holding=False, gripper_q=0.0)
     pol.act(empty)
     assert pol.phase == Phase.LIFT, "one fully closed step is not yet a drop"

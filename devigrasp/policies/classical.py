@@ -937,8 +937,14 @@ class ClassicalGraspPolicy:
 
         # LIFT (along the joint-space path) and HOLD
         if self.phase == Phase.LIFT:
-            target = self._lift_path[self._lift_index]
             goal = obs.arm_base_world @ _pose(obs.ee_goal[:3], obs.ee_goal[3:])
+            # progress along the path as the goal actually moved: the remaining waypoint
+            # nearest it. Alone this is the current one; a DAgger learner that lifted faster
+            # than the path left the expert's waypoint below its goal, and the labels said
+            # "down" to a hand holding the object 10 cm up.
+            rest = [np.linalg.norm(goal[:3, 3] - w[:3, 3]) for w in self._lift_path[self._lift_index:]]
+            self._lift_index += int(np.argmin(rest))
+            target = self._lift_path[self._lift_index]
             if np.linalg.norm(goal[:3, 3] - target[:3, 3]) < 0.005 and self._lift_index < len(self._lift_path) - 1:
                 self._lift_index += 1
                 target = self._lift_path[self._lift_index]
