@@ -209,9 +209,10 @@ class Worker:
             from learning.policies import TeacherPolicy
 
             return TeacherPolicy(self._teacher)
-        from .policies.classical import ClassicalGraspPolicy
+        from .policies.classical import ClassicalConfig, ClassicalGraspPolicy
 
-        return ClassicalGraspPolicy("oracle")
+        # the oracle's lift follows the learner's goal (ClassicalConfig.follow_goal)
+        return ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True))
 
     # -- labelled episodes (BC / DAgger) ----------------------------------------------------
     def episode(self, seed: int, obj: str, beta: float, learner: bytes | None, model_cfg: dict) -> dict:

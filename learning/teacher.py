@@ -34,10 +34,26 @@ labelled stage's offset and on (g, v, ω), BCE on the gate and the stage
 - its own (g, v, ω): the direct head, trained on every step, let the base creep backwards at
   1–4 cm/s while the hand sought its pre-grasp (the expert stands still there).
 
-Benched (flat, seen objects, level ``none``, 30 episodes): 0 % and 3.3 % for checkpoints of
-``configs/learning/teacher_cpu_pointer.json`` (the classical oracle: 93 %): the pointer brings
-the hand to the pre-grasp, the learned gate and stage do not reproduce the oracle's phase
-switches (``docs/results/bench-2026-12-14-s5-teacher/``).
+At inference the stage follows ``stage_rule`` (``learning.policies.TeacherPolicy``; default
+``"arrive"``: it also switches when the hand stands at the pointed pre-grasp, the classical
+expert's own test, and then stays switched). What made the pointer teacher grasp at all
+(traces, 2026-12-14; each fixed in turn):
+
+- the robot trotted in place under the learner's few mm/s of base command, shaking the arm
+  base by ±1 cm (``controllers.gait``: a command deadband);
+- the learned stage rarely switched although the hand stood on the pre-grasp (the arrive rule);
+- ``prev`` was the expert's in training and the learner's own at inference, so a learner that
+  missed the expert's gate opening stayed shut (DAgger records the learner's own memory);
+- only the labelled stage's offset was trained, so the arrive rule read an untrained grasp
+  offset (both stages' offsets are labelled at every pointed step, ``POINTER_PAIR_KEYS``);
+- the oracle's labels went stale when the learner grasped or lifted on its own (the oracle now
+  lifts an object found in its jaws and follows the goal along its lift path).
+
+Benched (flat, seen objects, level ``none``, 30 episodes; the classical oracle: 93 %): before
+these fixes 0 % and 3.3 % for checkpoints of ``configs/learning/teacher_cpu_pointer.json``
+(``docs/results/bench-2026-12-14-s5-teacher/``); with the first four 6.7 % (2/30, a ball and a
+bottle); the rest fail mostly in the lift, which the direct head drives while the gate is
+shut (``docs/results/bench-2026-12-14-s6/``).
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two

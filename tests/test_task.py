@@ -205,18 +205,20 @@ def test_grasp_demo_smoke(tmp_path):
     assert "steps" in out.stdout and list(tmp_path.glob("*.mp4"))
 
 
-def test_oracle_lifts_an_object_found_in_its_jaws_and_retries_a_drop(task):
+def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     """DAgger labels stay consistent when a learner drove: jaws holding the object in the
-    pre-grasp make the oracle lift from where the hand is (not open and start over), and jaws
-    that close on nothing during the lift make it give the candidate up and re-plan."""
+    pre-grasp make the oracle lift from where the hand is (not open and start over), and a
+    goal already up the lift path moves the oracle's waypoint along to it."""
     from dataclasses import replace
 
+    from controllers.model import matrix_to_rpy
     from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
+    from devigrasp.policies.classical import ClassicalConfig
 
     obs = task.reset(2)
     grasps = grasps_for(task.object_spec)
-    pol = ClassicalGraspPolicy("oracle")
+    pol = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True))
     pol.reset(obs, grasps, task.object_spec.size)
     for _ in range(80):
         obs = task.step(pol.act(obs)).observation
@@ -235,14 +237,19 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_retries_a_drop(task):
     assert u[6] == -1.0, "the jaws stay closed"
     first = pol._lift_path[0]
     assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"
-    # a goal already up the path (a learner lifted faster): the expert's waypoint follows it
+    # a goal already up the path (a learner lifted faster): the labelling expert's waypoint
+    # follows it (ClassicalConfig.follow_goal); the classical policy itself stays on its own
     assert len(pol._lift_path) > 2 and pol._lift_index == 0
     goal = held.ee_goal.copy()
-    goal[:3] = (np.linalg.inv(held.arm_base_world) @ pol._lift_path[-2])[:3, 3]
+    T_goal = np.linalg.inv(held.arm_base_world) @ pol._lift_path[-2]
+    goal[:3] = T_goal[:3, 3]
+    goal[3:] = matrix_to_rpy(T_goal[:3, :3])
     pol.act(replace(held, ee_goal=goal))
     assert pol._lift_index >= len(pol._lift_path) - 2
-    empty = replace(held, gripper_holding=False, gripper_q=0.0)
-    pol.act(empty)
-    assert pol.phase == Phase.LIFT, "one fully closed step is not yet a drop"
-    pol.act(empty)
-    assert pol.phase == Phase.RETREAT and "left the jaws" in pol.log[-1]
+    own = ClassicalGraspPolicy("oracle")
+    own.reset(obs, grasps, task.object_spec.size)
+    own.phase, own._plan, own._lift_index = Phase.LIFT, pol._plan, 0
+    own._lift_path = pol._lift_path
+    own.act(replace(held, ee_goal=goal))
+    assert own._lift_index <= 1
+

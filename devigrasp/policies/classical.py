@@ -153,6 +153,11 @@ class ClassicalConfig:
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
+    follow_goal: bool = False
+    """DAgger labelling (``devigrasp.train`` sets it): the lift continues from the remaining
+    waypoint nearest the accumulated goal, which a learner may have moved ahead of the path.
+    Off for the classical policy itself: skipping ahead by position dropped the path's
+    rotations and tilted the robot with a screwdriver (held-out seeds, oracle)."""
     in_hand_distance: float = 0.06
     """[m] the hand (the EE frame) nearer the object's bounding box than this while the
     gripper holds something: the object is in the jaws (``_in_hand``; measured in oracle
@@ -260,7 +265,6 @@ class ClassicalGraspPolicy:
         self._excluded: set = set()
         self._unreachable = 0
         self._lost_steps = 0
-        self._dropped = 0
         self._edge_world = None
         self.object_world = None
         self.last_estimate = None
@@ -805,16 +809,6 @@ class ClassicalGraspPolicy:
                 self._start_lift(obs)
                 self.log.append(f"{obs.step}: the object is in the jaws in {self.phase.value}: lift")
                 holding_phase = True
-        if self.phase in (Phase.LIFT, Phase.HOLD) and abs(obs.gripper_q) < 0.02:
-            # the jaws closed on nothing: the object slipped out (or a learner opened them)
-            self._dropped += 1
-            if self._dropped >= 2 and self._retries < cfg.max_retries and self._plan[4] >= 0:
-                self._retries += 1
-                self._dropped = 0
-                self._fail_candidate(obs, "the object left the jaws")
-                return self._toward(obs, self._retreat_target, self._open_command())
-        else:
-            self._dropped = 0
 
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         if self.phase == Phase.APPROACH:
@@ -938,12 +932,12 @@ class ClassicalGraspPolicy:
         # LIFT (along the joint-space path) and HOLD
         if self.phase == Phase.LIFT:
             goal = obs.arm_base_world @ _pose(obs.ee_goal[:3], obs.ee_goal[3:])
-            # progress along the path as the goal actually moved: the remaining waypoint
-            # nearest it. Alone this is the current one; a DAgger learner that lifted faster
-            # than the path left the expert's waypoint below its goal, and the labels said
-            # "down" to a hand holding the object 10 cm up.
-            rest = [np.linalg.norm(goal[:3, 3] - w[:3, 3]) for w in self._lift_path[self._lift_index:]]
-            self._lift_index += int(np.argmin(rest))
+            if cfg.follow_goal:
+                # DAgger labelling: continue from the remaining waypoint nearest the goal (a
+                # learner that lifted faster than the path left the expert's waypoint below its
+                # goal, and the labels said "down" to a hand holding the object 10 cm up)
+                rest = [np.linalg.norm(goal[:3, 3] - w[:3, 3]) for w in self._lift_path[self._lift_index:]]
+                self._lift_index += int(np.argmin(rest))
             target = self._lift_path[self._lift_index]
             if np.linalg.norm(goal[:3, 3] - target[:3, 3]) < 0.005 and self._lift_index < len(self._lift_path) - 1:
                 self._lift_index += 1
