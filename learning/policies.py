@@ -61,8 +61,9 @@ class TeacherPolicy:
     same candidate (the expert never returns to its pre-grasp without a retreat).
     ``"arrive"``: ``"latch"``, and it also switches on when the hand stands at the pointed
     pre-grasp: the goal within 1 mm of it and the measured hand within ``arrive_tolerance``,
-    the classical expert's own rule. Measured on one checkpoint (the 30 episodes of the
-    issue's cell, level none): learned 0 %, arrive 13.3 %: the learned stage rarely switched."""
+    the classical expert's own rule. Measured on a checkpoint trained before the other fixes
+    of ``learning.teacher``'s account (the 30 episodes of the issue's cell, level none):
+    learned 0 %, arrive 13.3 %: the learned stage rarely switched."""
     arrive_tolerance = (0.016, 0.24)
     """``stage_rule="arrive"``: position [m] and rotation [rad] tolerance (the classical
     policy's twice ``position_tolerance`` and ``rotation_tolerance``)."""
