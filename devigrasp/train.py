@@ -251,18 +251,17 @@ class Worker:
         pointer_labels = cfg.kind == "teacher" and hasattr(expert, "grasp_aim")
         adopt = (pointer_labels and policy is not None and hasattr(expert, "adopt")
                  and getattr(policy.net, "pointer_head", None) is not None)
-        # the pointer head's memory input (its previous gate and stage): the learner's own when
-        # it runs (at inference it sees its own decisions; fed the expert's, it learned to keep
-        # a shut gate shut once it had missed the expert's switch), else the expert's
-        own_prev = adopt
-        expert_prev = np.zeros(2, np.float32)
+        # the pointer head's memory input (its previous gate and stage) is recorded as the
+        # learner's own when it runs (at inference it sees its own decisions; fed the expert's,
+        # it learned to keep a shut gate shut once it had missed the expert's switch); without a
+        # learner, learning.dagger.previous_pointer takes the expert's from the labels
         rng = np.random.default_rng([seed, 7])
         steps, result, n_expert = [], None, 0
         with torch.no_grad():
             for _ in range(cfg.max_steps):
                 f = feat(obs)
-                if pointer_labels:
-                    f["ptr_prev"] = np.asarray(policy.pointer_state, np.float32) if own_prev else expert_prev
+                if adopt:
+                    f["ptr_prev"] = np.asarray(policy.pointer_state, np.float32)
                 mine = None if policy is None else np.asarray(policy.act(obs), np.float32)
                 if adopt and policy.last_pointer is not None:
                     # the expert takes the learner's candidate when it can reach it: its labels
@@ -273,8 +272,6 @@ class Worker:
                 if pointer_labels:
                     f.update(self._pointer_label(obs, f, expert.grasp_aim, getattr(expert, "grasp_targets", None)))
                     f["ptr_free"] = self._free_label(obs, expert.hand_target)
-                    on = float(f["ptr_index"] >= 0)
-                    expert_prev = np.array([on, on * f["ptr_stage"]], np.float32)
                 a = label if mine is None or rng.random() < beta else mine
                 n_expert += int(a is label)
                 steps.append(f)

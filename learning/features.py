@@ -98,14 +98,19 @@ def candidate_frame(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([x, np.cross(z, x), z], axis=1), g[0:3]
 
 
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle [rad] of the rotation between two rotation matrices."""
+    cos = (np.trace(np.asarray(R_a, float).T @ np.asarray(R_b, float)) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, float(cos))))
+
+
 def pointer_offset(g: np.ndarray, T_target: np.ndarray, max_angle: float = 0.05) -> np.ndarray | None:
     """The hand's target (4, 4, arm-base frame) in the frame of candidate row ``g``: its
     position offset (3,) [m], or None when the target's rotation is not the candidate's
     (more than ``max_angle`` [rad] apart)."""
     R, p = candidate_frame(g)
     T_target = np.asarray(T_target, float)
-    Rrel = R.T @ T_target[:3, :3]
-    if math.acos(max(-1.0, min(1.0, (np.trace(Rrel) - 1.0) / 2.0))) > max_angle:
+    if rotation_angle(R, T_target[:3, :3]) > max_angle:
         return None
     return (R.T @ (T_target[:3, 3] - p)).astype(np.float32)
 

@@ -24,6 +24,7 @@ from .features import (
     TeacherFeaturizer,
     candidate_frame,
     pointer_command,
+    rotation_angle,
     rotation_from_6d,
     target_command,
 )
@@ -138,9 +139,7 @@ class TeacherPolicy:
         target = p + R @ offset
         e, xi = np.asarray(f["e"], float), np.asarray(f["xi"], float)
         x, y = e[3:6], e[6:9]
-        R_ee = np.stack([x, y, np.cross(x, y)], axis=1)
-        cos = (np.trace(R.T @ R_ee) - 1.0) / 2.0
-        angle = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        angle = rotation_angle(R, np.stack([x, y, np.cross(x, y)], axis=1))
         return (float(np.linalg.norm(xi[0:3] - target)) < 1e-3
                 and float(np.linalg.norm(e[0:3] - target)) < self.arrive_tolerance[0]
                 and angle < self.arrive_tolerance[1])

@@ -90,11 +90,12 @@ def test_dagger_rollout_records_the_learners_own_pointer_memory():
     assert not shut["ptr_prev"].any()
     alone = worker.episode(3, "box_cube_050", beta=1.0, learner=None, model_cfg=model)["episode"]
     on = (alone["ptr_index"] >= 0).astype(np.float32)
-    assert on.any() and np.array_equal(alone["ptr_prev"][1:, 0], on[:-1])
+    assert "ptr_prev" not in alone, "no learner: the memory comes from the labels"
+    assert on.any() and np.array_equal(previous_pointer(alone)[1:, 0], on[:-1])
     # both stages' offsets are labelled wherever the expert points; the stage's own is ptr_offset
     pointed = on > 0
     assert alone["ptr_pair_valid"][pointed].all() and not alone["ptr_pair_valid"][~pointed].any()
     own = np.where(alone["ptr_stage"][pointed, None] > 0.5, alone["ptr_pair"][pointed, 3:], alone["ptr_pair"][pointed, :3])
     assert np.allclose(own, alone["ptr_offset"][pointed], atol=1e-6)
     assert np.all(alone["ptr_pair"][pointed, 0] < -0.05), "the pre-grasp stands back along the approach"
-    assert np.array_equal(alone["ptr_prev"], previous_pointer({k: v for k, v in alone.items() if k != "ptr_prev"}))
+    assert np.array_equal(previous_pointer(alone)[1:, 1], on[:-1] * alone["ptr_stage"][:-1])
