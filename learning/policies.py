@@ -28,7 +28,7 @@ from .features import (
     rotation_from_6d,
     target_command,
 )
-from .teacher import STAGE_RULES
+from .teacher import CLOSE_RULES, STAGE_RULES
 
 _CACHE: dict = {}
 
@@ -68,6 +68,21 @@ class TeacherPolicy:
     arrive_tolerance = (0.016, 0.24)
     """``stage_rule="arrive"``: position [m] and rotation [rad] tolerance (the classical
     policy's twice ``position_tolerance`` and ``rotation_tolerance``)."""
+    close_rule: str | None = None
+    """Pointer head: when the jaws close (None: the checkpoint's ``TeacherConfig.close_rule``).
+    ``"learned"``: the head's gripper command at every step. ``"arrive"``: also when, in the
+    grasp stage on the same candidate, the goal is within 1 mm of the pointed grasp and the
+    measured hand within ``close_tolerance`` of it (or within ``arrive_tolerance`` and
+    stalled for 3 steps: a jaw on the object), the classical expert's CLOSE test; the jaws
+    then stay shut, the hand holds the grasp for ``close_steps`` and the lift follows with the
+    gate shut (the direct head's command, jaws shut) until the jaws close on nothing, when
+    they open and the head decides again. Measured on the shipped pointer checkpoint (the
+    issue's 30 episodes, level none, views off): the learned gripper command never closed in
+    5 of its 26 failures although the hand stood at the grasp."""
+    close_tolerance = (0.008, 0.12)
+    """``close_rule="arrive"``: the tight test's position [m] and rotation [rad] tolerance
+    (the classical ``position_tolerance`` and ``rotation_tolerance``)."""
+    close_steps = 3
 
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
@@ -77,12 +92,16 @@ class TeacherPolicy:
         self.last_alpha = None
         self.last_pointer = None
         self._last_stage = False
+        self._closed = 0
+        self._hand_hist: list = []
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
         self.log = []
         self.last_pointer = None
         self._last_stage = False
+        self._closed = 0
+        self._hand_hist = []
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
@@ -107,6 +126,10 @@ class TeacherPolicy:
         rule = self.stage_rule or self.net.config.stage_rule
         if rule not in STAGE_RULES:
             raise ValueError(f"unknown stage_rule {rule!r}; valid: {', '.join(STAGE_RULES)}")
+        close_rule = self.close_rule or getattr(self.net.config, "close_rule", "learned")
+        if close_rule not in CLOSE_RULES:
+            raise ValueError(f"unknown close_rule {close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
+        self._hand_hist = (self._hand_hist + [np.asarray(f["e"][0:3], float)])[-4:]
         if float(out["gate"][0]) > 0.0 and f["G_mask"].any():
             pointer = int(out["index"][0])  # argmax α (never a padded candidate)
             grasp = float(out["stage"][0]) > 0.0
@@ -114,6 +137,9 @@ class TeacherPolicy:
                 grasp = grasp or self._last_stage
                 if rule == "arrive" and not grasp:
                     grasp = self._arrived(f, pointer, out["offset_pre"][0].numpy())
+        if close_rule == "arrive":
+            pointer, grasp = self._close(obs, f, out, pointer, grasp)
+        if pointer is not None:
             offset = out["offset_grasp" if grasp else "offset_pre"][0].numpy()
             u[:6] = pointer_command(f["G"][pointer], offset, f["xi"], slow=grasp,
                                     grasp_speed=self.net.config.grasp_speed)
@@ -121,10 +147,56 @@ class TeacherPolicy:
         elif "free_p" in out:
             R = rotation_from_6d(out["free_r6"][0].numpy())
             u[:6] = target_command(out["free_p"][0].numpy(), R, f["xi"])
+        if self._closed:
+            u[6] = -1.0
         if pointer != self.last_pointer:
             self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
         self.last_pointer, self._last_stage = pointer, grasp
         return u
+
+    def _close(self, obs, f: dict, out: dict, pointer, grasp) -> tuple:
+        """``close_rule="arrive"``: latch the jaws shut at the pointed grasp; hold the grasp
+        for ``close_steps``, then shut the gate (the lift); reopen after closing on nothing.
+        Returns the (pointer, grasp) to act on."""
+        if not self._closed:
+            if pointer is not None and grasp and pointer == self.last_pointer and self._last_stage \
+                    and self._at_grasp(f, pointer, out["offset_grasp"][0].numpy()):
+                self._closed = 1
+                self.log.append(f"{obs.step}: at the grasp of candidate {pointer}: close")
+            return pointer, grasp
+        self._closed += 1
+        holding = bool(getattr(obs, "gripper_holding", False))
+        if self._closed > self.close_steps + 1 and not holding and abs(float(obs.gripper_q)) < 0.02:
+            self._closed = 0
+            self.log.append(f"{obs.step}: closed on nothing: open")
+            return pointer, grasp
+        if self._closed <= self.close_steps + 1 and not holding and self.last_pointer is not None:
+            return self.last_pointer, True          # hold the grasp while the jaws close
+        return None, False                          # the lift: the direct head, jaws shut
+
+    def _at_grasp(self, f: dict, k: int, offset: np.ndarray) -> bool:
+        """The goal within 1 mm of candidate ``k``'s grasp (``offset`` in its frame) and the
+        hand within ``close_tolerance`` of it, or within ``arrive_tolerance`` and stalled
+        (moved < 2 mm over the last 3 steps)."""
+        dp, angle, goal = self._hand_error(f, k, offset)
+        if goal >= 1e-3:
+            return False
+        if dp < self.close_tolerance[0] and angle < self.close_tolerance[1]:
+            return True
+        hist = self._hand_hist
+        stalled = len(hist) == 4 and max(float(np.linalg.norm(h - hist[-1])) for h in hist) < 0.002
+        return stalled and dp < self.arrive_tolerance[0] and angle < self.arrive_tolerance[1]
+
+    @staticmethod
+    def _hand_error(f: dict, k: int, offset: np.ndarray) -> tuple:
+        """(hand distance [m], hand rotation error [rad], goal distance [m]) to candidate
+        ``k``'s pose shifted by ``offset`` in its frame."""
+        R, p = candidate_frame(f["G"][k])
+        target = p + R @ offset
+        e, xi = np.asarray(f["e"], float), np.asarray(f["xi"], float)
+        x, y = e[3:6], e[6:9]
+        angle = rotation_angle(R, np.stack([x, y, np.cross(x, y)], axis=1))
+        return (float(np.linalg.norm(e[0:3] - target)), angle, float(np.linalg.norm(xi[0:3] - target)))
 
     @property
     def pointer_state(self) -> list:
@@ -135,14 +207,8 @@ class TeacherPolicy:
     def _arrived(self, f: dict, k: int, offset: np.ndarray) -> bool:
         """The accumulated goal is within 1 mm of candidate ``k``'s pre-grasp (shifted by
         ``offset`` in its frame) and the measured hand within ``arrive_tolerance`` of it."""
-        R, p = candidate_frame(f["G"][k])
-        target = p + R @ offset
-        e, xi = np.asarray(f["e"], float), np.asarray(f["xi"], float)
-        x, y = e[3:6], e[6:9]
-        angle = rotation_angle(R, np.stack([x, y, np.cross(x, y)], axis=1))
-        return (float(np.linalg.norm(xi[0:3] - target)) < 1e-3
-                and float(np.linalg.norm(e[0:3] - target)) < self.arrive_tolerance[0]
-                and angle < self.arrive_tolerance[1])
+        dp, angle, goal = self._hand_error(f, k, offset)
+        return goal < 1e-3 and dp < self.arrive_tolerance[0] and angle < self.arrive_tolerance[1]
 
 
 class StudentPolicy:

@@ -85,6 +85,9 @@ from .features import N_E, N_FO, N_G, N_S, N_XI_TEACHER
 STAGE_RULES = ("learned", "latch", "arrive")
 """How a pointer-head policy switches to the final advance (``TeacherPolicy.stage_rule``)."""
 
+CLOSE_RULES = ("learned", "arrive")
+"""How a pointer-head policy closes the jaws (``TeacherPolicy.close_rule``)."""
+
 
 @dataclass(frozen=True)
 class TeacherConfig:
@@ -106,6 +109,10 @@ class TeacherConfig:
     stage_rule: str = "arrive"
     """Pointer head only: how the policy switches from the pre-grasp to the final advance
     (``learning.policies.TeacherPolicy.stage_rule``: ``"learned"``, ``"latch"``, ``"arrive"``)."""
+    close_rule: str = "arrive"
+    """Pointer head only: when the jaws close (``learning.policies.TeacherPolicy.close_rule``:
+    ``"learned"``, the gripper command of the head at every step; ``"arrive"``, also when the
+    hand stands at the pointed grasp, latched, then the lift with the gate shut)."""
     free_target: bool = False
     """Pointer head only: while the gate is shut, the hand's command moves toward a pose the
     ``target_head`` predicts (position, two rotation columns, arm-base frame) instead of the
@@ -118,6 +125,8 @@ class TeacherConfig:
             raise ValueError(f"unknown head {self.head!r}; valid: direct, pointer")
         if self.stage_rule not in STAGE_RULES:
             raise ValueError(f"unknown stage_rule {self.stage_rule!r}; valid: {', '.join(STAGE_RULES)}")
+        if self.close_rule not in CLOSE_RULES:
+            raise ValueError(f"unknown close_rule {self.close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
         if self.free_target and self.head != "pointer":
             raise ValueError("free_target needs head='pointer'")
         if self.head == "pointer" and self.pooling != "attention":

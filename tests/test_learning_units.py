@@ -663,6 +663,73 @@ def test_pointer_stage_rules_switch_to_the_final_advance():
     assert TeacherPolicy.arrive_tolerance == (0.016, 0.24)
 
 
+def _pointer_policy_at_grasp(close_rule):
+    """``_pointer_policy_at_pregrasp``'s policy with the hand and goal on the candidate itself
+    (the grasp offset is 0), the head's stage on and its gripper command open (tanh 2)."""
+    pol, obs = _pointer_policy_at_pregrasp("arrive")
+    pol.close_rule = close_rule
+    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.1]
+    obs.ee_goal = np.array([0.3, 0.0, 0.1, math.pi, 0.0, -math.pi / 2])
+    with torch.no_grad():
+        pol.net.pointer_head[-1].bias[7] = 50.0                   # learned stage: the grasp
+        pol.net.pointer_head[-1].bias[8] = 2.0                    # gripper: open
+    return pol, obs
+
+
+def test_pointer_close_rule_latches_the_jaws_at_the_grasp_then_lifts_with_the_gate_shut():
+    """``arrive``: from the second step in the grasp stage on the candidate the jaws close and
+    stay closed; the hand holds the grasp (gate open) for ``close_steps`` more steps unless the
+    jaws hold something, then the gate shuts (the lift); jaws shut on nothing open again.
+    ``learned``: the head's open command at every step."""
+    pol, obs = _pointer_policy_at_grasp("learned")
+    with torch.no_grad():
+        g = [pol.act(obs)[6] for _ in range(6)]
+    assert min(g) > 0.9 and pol.last_pointer == 0
+
+    pol, obs = _pointer_policy_at_grasp("arrive")
+    assert pol.close_steps == 3 and pol.close_tolerance == (0.008, 0.12)
+    with torch.no_grad():
+        steps = []
+        for step in range(1, 7):
+            obs.step = step
+            u = pol.act(obs)
+            steps.append((round(float(u[6]), 2), pol.last_pointer))
+    # 1: first step on the candidate (no latch yet); 2: close; 3-5: hold the grasp; 6: lift
+    assert steps[0][0] > 0.9 and steps[0][1] == 0
+    assert steps[1:5] == [(-1.0, 0)] * 4, steps
+    assert steps[5] == (-1.0, None), steps
+    assert any("close" in line for line in pol.log)
+    # holding: the lift starts at once
+    pol, obs = _pointer_policy_at_grasp("arrive")
+    with torch.no_grad():
+        pol.act(obs)
+        pol.act(obs)
+        obs.gripper_holding = True
+        u = pol.act(obs)
+    assert u[6] == -1.0 and pol.last_pointer is None
+    # closed on nothing (jaws fully shut, nothing held, after the close steps): open again
+    pol, obs = _pointer_policy_at_grasp("arrive")
+    with torch.no_grad():
+        for _ in range(5):
+            pol.act(obs)
+        obs.gripper_q = 0.0
+        u = pol.act(obs)
+    assert u[6] > 0.9 and pol._closed == 0 and "closed on nothing" in pol.log[-1]
+    # 2 cm off the grasp and not stalled: no close
+    pol, obs = _pointer_policy_at_grasp("arrive")
+    with torch.no_grad():
+        obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.12]
+        pol.act(obs)
+        obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.115]
+        u = pol.act(obs)
+    assert u[6] > 0.9
+    pol.close_rule = "never"
+    with pytest.raises(ValueError, match="valid: learned, arrive"):
+        pol.act(obs)
+    with pytest.raises(ValueError, match="valid: learned, arrive"):
+        TeacherConfig(head="pointer", close_rule="never")
+
+
 def test_free_target_head_moves_the_goal_toward_its_pose_while_the_gate_is_shut():
     from learning.features import rotation_from_6d, target_command
     from learning.policies import TeacherPolicy, as_batch
