@@ -77,8 +77,10 @@ class TeacherPolicy:
     then stay shut, the hand holds the grasp for ``close_steps`` and the lift follows with the
     gate shut (the direct head's command, jaws shut) until the jaws close on nothing, when
     they open and the head decides again. Measured on the shipped pointer checkpoint (the
-    issue's 30 episodes, level none, views off): the learned gripper command never closed in
-    5 of its 26 failures although the hand stood at the grasp."""
+    issue's 30 episodes, level none): with ``"learned"`` its gripper command never closed in
+    5 of its 26 failures although the hand stood at the grasp, 13.3 % succeeded; with
+    ``"arrive"`` 23.3 % (7/30: 4 balls, 2 bowls, a cube; it lost the brush, a ball and a bowl
+    that the learned command had grasped)."""
     close_tolerance = (0.008, 0.12)
     """``close_rule="arrive"``: the tight test's position [m] and rotation [rad] tolerance
     (the classical ``position_tolerance`` and ``rotation_tolerance``)."""

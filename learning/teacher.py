@@ -36,7 +36,9 @@ labelled stage's offset and on (g, v, ω), BCE on the gate and the stage
 
 At inference the stage follows ``stage_rule`` (``learning.policies.TeacherPolicy``; default
 ``"arrive"``: it also switches when the hand stands at the pointed pre-grasp, the classical
-expert's own test, and then stays switched). What made the pointer teacher grasp at all
+expert's own test, and then stays switched), and the jaws close by ``close_rule`` (default
+``"arrive"``: when the hand stands at the pointed grasp, by the expert's CLOSE test; then the
+lift follows with the gate shut). What made the pointer teacher grasp at all
 (traces, 2026-12-14; each fixed in turn):
 
 - the robot trotted in place under the learner's few mm/s of base command, shaking the arm

@@ -177,7 +177,10 @@ class ClassicalConfig:
     lift_top: float = 0.60
     """[m] arm-base frame: the highest the lift pose goes. At 0.55 the IK's pose landed at
     0.533 and a tall mug gripped at its rim hung 4 mm short of the task's 0.35 m
-    (thm at difficult, held-out seed 4)."""
+    (thm at difficult, held-out seed 4). Benched against 0.55 (flat, seen, 30 episodes a cell):
+    oracle unchanged on seeds 0–2 and 3–5 (93.3 %, 90.0 %); thm 70.0 → 73.3 % on 0–2 (a
+    bottle), 63.3 % on 3–5 (the mug won, a screwdriver lost: it slipped from 0.03 rad jaws
+    on a lift path that turned the wrist earlier)."""
     initial_lift: float = 0.03
     """[m] straight up (no rotation) before the lift swings to its final pose."""
     replan_distance: float = 0.03
