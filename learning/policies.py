@@ -128,7 +128,7 @@ class TeacherPolicy:
         rule = self.stage_rule or self.net.config.stage_rule
         if rule not in STAGE_RULES:
             raise ValueError(f"unknown stage_rule {rule!r}; valid: {', '.join(STAGE_RULES)}")
-        close_rule = self.close_rule or getattr(self.net.config, "close_rule", "learned")
+        close_rule = self.close_rule or self.net.config.close_rule
         if close_rule not in CLOSE_RULES:
             raise ValueError(f"unknown close_rule {close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
         self._hand_hist = (self._hand_hist + [np.asarray(f["e"][0:3], float)])[-4:]
