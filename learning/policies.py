@@ -76,8 +76,8 @@ class TeacherPolicy:
     stalled for 3 steps: a jaw on the object), the classical expert's CLOSE test; the jaws
     then stay shut, the hand holds the grasp for ``close_steps`` and the lift follows with the
     gate shut (the direct head's command, jaws shut) until the jaws close on nothing, when
-    they open and the head decides again. Measured on the shipped pointer checkpoint (the
-    issue's 30 episodes, level none): with ``"learned"`` its gripper command never closed in
+    they open and the head decides again. Measured on the sixth session's pointer checkpoint
+    (the issue's 30 episodes, level none): with ``"learned"`` its gripper command never closed in
     5 of its 26 failures although the hand stood at the grasp, 13.3 % succeeded; with
     ``"arrive"`` 23.3 % (7/30: 4 balls, 2 bowls, a cube; it lost the brush, a ball and a bowl
     that the learned command had grasped)."""

@@ -53,10 +53,11 @@ lift follows with the gate shut). What made the pointer teacher grasp at all
 
 Benched (flat, seen objects, level ``none``, 30 episodes; the classical oracle: 93 %): before
 these fixes 0 % and 3.3 % for checkpoints of ``configs/learning/teacher_cpu_pointer.json``
-(``docs/results/bench-2026-12-14-s5-teacher/``); with all five 13.3 % (4/30, the shipped
-``assets/models/teacher_pointer.pt``; 6.7 % without the last one), mostly timeouts: its grasps
-come late, and the lift is driven by the direct head while the gate is shut
-(``docs/results/bench-2026-12-14-s6/``).
+(``docs/results/bench-2026-12-14-s5-teacher/``); with all five 13.3 % (4/30; 6.7 % without the
+last one), mostly timeouts: its grasps came late, and its gripper command never closed at 5 of
+the grasps it reached (``docs/results/bench-2026-12-14-s6/``). The same checkpoint with
+``close_rule="arrive"`` 23.3 %; retrained with the rule in its DAgger rollouts (3 iterations,
+the shipped ``assets/models/teacher_pointer.pt``) 50.0 % (``docs/results/bench-2026-12-17-s7/``).
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two
