@@ -253,3 +253,59 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     own.act(replace(held, ee_goal=goal))
     assert own._lift_index <= 1
 
+
+
+def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candidate(task):
+    """An oracle target turned in place re-plans the grasp; jaws that stop far narrower than
+    the candidate's width (a corner pinched) give the candidate up before the lift; jaws that close fully during the lift (the object slipped
+    out) open, back off and re-plan, rather than hold an empty hand to the timeout."""
+    import math
+    from dataclasses import replace
+
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+    from devigrasp.task import denormalize_action
+
+    obs = task.reset(2)
+    pol = ClassicalGraspPolicy("oracle")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    for _ in range(80):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            break
+    assert pol.phase == Phase.PREGRASP, pol.log
+    # the (oracle's) object turned 20° in place, as a nudge of the open jaws turns it: re-plan
+    from controllers.model import rpy_to_matrix
+
+    turned = obs.object_pose_world.copy()
+    turned[:3, :3] = rpy_to_matrix(0.0, 0.0, np.radians(20.0)) @ turned[:3, :3]
+    pol.act(replace(obs, object_pose_world=turned))
+    assert "turned 20°: re-planned" in pol.log[-1], pol.log[-1]
+    pol.act(obs)                                   # and back
+    plan = pol._plan
+    width = plan[3]
+    # CLOSE, jaws stopped at a quarter of the width: a corner -> retreat, candidate excluded
+    pol.phase, pol._counter = Phase.CLOSE, 0
+    q_pinch = math.asin(0.25 * width / 0.1)
+    pol.act(replace(obs, gripper_holding=True, gripper_q=-q_pinch))
+    assert pol.phase == Phase.RETREAT and "pinched" in pol.log[-1]
+    assert (plan[4], plan[5]) in pol._excluded
+    # CLOSE, jaws stopped at the width: lift
+    pol._excluded.clear()
+    pol.phase, pol._counter, pol._plan = Phase.CLOSE, 0, plan
+    q_full = math.asin(0.95 * width / 0.1)
+    u = pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))
+    assert pol.phase == Phase.LIFT and u[6] == -1.0
+    # LIFT, jaws fully closed for drop_steps: dropped
+    for _ in range(pol.cfg.drop_steps):
+        assert pol.phase == Phase.LIFT
+        u = pol.act(replace(obs, gripper_holding=False, gripper_q=-0.005))
+    assert pol.phase == Phase.RETREAT and pol.drops == 1 and "dropped in lift" in pol.log[-1]
+    assert (plan[4], plan[5]) in pol._excluded
+    assert denormalize_action(u)[6] > 0, "the jaws open"
+    # and it plans again, with another candidate
+    for _ in range(40):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            break
+    assert pol.phase == Phase.PREGRASP and pol._plan[4:6] != plan[4:6], pol.log[-4:]

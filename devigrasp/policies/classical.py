@@ -153,6 +153,17 @@ class ClassicalConfig:
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
+    min_pinch_fraction: float = 0.35
+    """CLOSE: jaws that stop at less than this fraction of the candidate's width hold a corner
+    or an edge (the estimate was off by centimetres): open, give the candidate up, re-plan.
+    Oracle and thm benchmark logs (flat, seen, 120 episodes): the grasps held at 23 % (a
+    65 mm tea box pinched at 15 mm) and 9 % (a screwdriver) slipped out in the lift; the
+    lowest that held was 51 % (a soap box)."""
+    drop_steps: int = 2
+    """LIFT/HOLD: the jaws fully closed (|q| < 0.02 rad) this many steps: the object has
+    slipped out. Open, go back to the ready pose and re-plan from a fresh estimate (before,
+    the policy held an empty hand to the timeout: a 5 cm cube pinched off-centre slid out
+    at 0.25 m)."""
     follow_goal: bool = False
     """DAgger labelling (``devigrasp.train`` sets it): the lift continues from the remaining
     waypoint nearest the accumulated goal, which a learner may have moved ahead of the path.
@@ -183,8 +194,19 @@ class ClassicalConfig:
     on a lift path that turned the wrist earlier)."""
     initial_lift: float = 0.03
     """[m] straight up (no rotation) before the lift swings to its final pose."""
+    step_in: float = 0.06
+    """[m] ALIGN: when the best candidate reaches only with the last-resort back-off
+    (``pregrasp_offset_last``) and the table's face leaves this much room, the base steps this much
+    closer first (once per episode). An oracle's 60 mm block 0.49 m ahead (the table's face
+    0.28 m) planned a 35 mm back-off, and the open jaws pushed the block on the way in."""
     replan_distance: float = 0.03
-    """[m] re-plan when the estimated object moves this much."""
+    """[m] re-plan when the estimated object moves this much (twice this in GRASP)."""
+    replan_yaw: float = 0.15
+    """[rad] ... or (``oracle`` only) turns this much about the vertical, modulo a half turn
+    (twice in GRASP):
+    the open jaws nudged a 60 mm block 1.6 cm and turned it on the way to a pre-grasp 3.5 cm
+    above it, and the oracle's final advance, planned for the old yaw, landed a jaw on its top
+    (held-out seed 3)."""
     yaw_window: int = 10
     """views in the footprint yaw's circular mean (``_update_yaw``)"""
     max_estimate_age: int = 8
@@ -273,6 +295,9 @@ class ClassicalGraspPolicy:
         self._unreachable = 0
         self._lost_steps = 0
         self._edge_world = None
+        self._closed_steps = 0
+        self._stepped_in = False
+        self.drops = 0
         self.object_world = None
         self.last_estimate = None
         self._aim = None
@@ -664,6 +689,25 @@ class ClassicalGraspPolicy:
         self.phase, self._counter = Phase.RETREAT, 0
         self.log.append(f"{obs.step}: {why}: retreat and re-plan")
 
+    def _set_plan(self, plan) -> None:
+        """Adopt ``plan`` and remember the object pose it was made for (``replan_distance``,
+        ``replan_yaw``)."""
+        self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+        self._plan_yaw = _yaw_of(self.object_world)
+
+    def _dropped(self, obs: StepObservation) -> np.ndarray:
+        """The object slipped out of the jaws in LIFT/HOLD: give the candidate up, open and
+        go back to the ready pose (looking at the table where the object stood), then ALIGN
+        re-plans from the estimate the views refresh meanwhile (the oracle: the true pose)."""
+        self._excluded.add((self._plan[4], self._plan[5]))
+        self.drops += 1
+        self._closed_steps = 0
+        self._align_hist = []
+        self._retreat_target = self._ready_pose(obs)
+        self.log.append(f"{obs.step}: dropped in {self.phase.value}: open, back off and re-plan")
+        self.phase, self._counter = Phase.RETREAT, 0
+        return self._toward(obs, self._retreat_target, self._open_command())
+
     def _goal_dwell(self, obs: StepObservation, T_world_target: np.ndarray) -> int:
         """Steps the commanded goal has sat on ``T_world_target`` (the arm had time to get there)."""
         on = np.linalg.norm(obs.ee_goal[:3] - (np.linalg.inv(obs.arm_base_world) @ T_world_target)[:3, 3]) < 1e-3
@@ -763,7 +807,7 @@ class ClassicalGraspPolicy:
         plan = self._plan_grasp(obs, self.object_world, only=(int(index), 0.0))
         if plan is None:
             return False
-        self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+        self._set_plan(plan)
         self.log.append(f"{obs.step}: adopted candidate {index} (score {plan[0]:.2f})")
         return True
 
@@ -868,24 +912,45 @@ class ClassicalGraspPolicy:
                 self.cfg = _with(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
                 self.phase = Phase.APPROACH
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
-            self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
+            back_off = float(np.linalg.norm(plan[2][:3, 3] - plan[1][:3, 3]))
+            edge = self._edge_distance(obs)
+            room = None if edge is None else edge - cfg.edge_clearance
+            if (back_off < cfg.pregrasp_offset_min - 1e-3 and not self._stepped_in and room is not None
+                    and room > cfg.step_in and self.cfg.standoff - cfg.step_in >= 0.3):
+                # only a short back-off reaches from here, which brushes the open jaws over the
+                # object's top on the way to the pre-grasp: step in once, as the table allows
+                self._stepped_in = True
+                self.cfg = _with(self.cfg, standoff=self.cfg.standoff - cfg.step_in)
+                self.phase = Phase.APPROACH
+                self.log.append(f"{obs.step}: back-off {back_off * 1e3:.0f} mm only, table face {edge:.2f} m:"
+                                " step in")
+                return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
+            self._set_plan(plan)
             self._align_hist = []
             self._phase_steps = 0
             self.phase = Phase.PREGRASP
-            self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm)")
+            self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm,"
+                            f" back-off {back_off * 1e3:.0f} mm)")
 
         if self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
             moved = np.linalg.norm(self.object_world[:3, 3] - self._plan_origin)
-            limit = cfg.replan_distance if self.phase == Phase.PREGRASP else 2 * cfg.replan_distance
-            if moved > limit:
+            turned = 0.0
+            if self.estimator is None:
+                # the oracle's yaw only: the estimators' mask yaw swings 10–25° between steps at
+                # ``difficult`` (round bottles and bowls have none), and re-planning on it made
+                # the hand chase a turning grasp (thm, held-out seeds 3–5: 63 → 47 %)
+                turned = abs(_wrap_half_turn(_yaw_of(self.object_world) - self._plan_yaw))
+            k = 1.0 if self.phase == Phase.PREGRASP else 2.0
+            if moved > k * cfg.replan_distance or turned > k * cfg.replan_yaw:
                 # the same candidate on the moved estimate first (hysteresis: no hopping between
                 # near-equal candidates on every noisy step), a full re-plan only if it is lost
                 plan = self._plan_grasp(obs, self.object_world, only=self._plan[4:6])
                 if plan is None:
                     plan = self._plan_grasp(obs, self.object_world)
                 if plan is not None:
-                    self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
-                    self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm: re-planned (candidate {plan[4]})")
+                    self._set_plan(plan)
+                    self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm, turned {math.degrees(turned):.0f}°:"
+                                    f" re-planned (candidate {plan[4]})")
 
         g_open = self._open_command()
         if self.phase in (Phase.PREGRASP, Phase.GRASP):
@@ -921,6 +986,11 @@ class ClassicalGraspPolicy:
             fully_closed = abs(obs.gripper_q) < 0.02
             if obs.gripper_holding or (self._counter >= cfg.close_steps and not fully_closed
                                        and self._counter >= 2 * cfg.close_steps):
+                aperture, width = 0.1 * math.sin(abs(obs.gripper_q)), self._plan[3]
+                if aperture < cfg.min_pinch_fraction * width and self._retries < cfg.max_retries:
+                    self._retries += 1
+                    self._fail_candidate(obs, f"pinched {aperture * 1e3:.0f} mm of a {width * 1e3:.0f} mm grasp")
+                    return self._toward(obs, self._plan[1], -1.0)
                 self._start_lift(obs)
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
@@ -937,6 +1007,9 @@ class ClassicalGraspPolicy:
             return self._toward(obs, back, g_open)
 
         # LIFT (along the joint-space path) and HOLD
+        self._closed_steps = self._closed_steps + 1 if abs(obs.gripper_q) < 0.02 else 0
+        if self._closed_steps >= cfg.drop_steps:
+            return self._dropped(obs)
         if self.phase == Phase.LIFT:
             goal = obs.arm_base_world @ _pose(obs.ee_goal[:3], obs.ee_goal[3:])
             if cfg.follow_goal:
@@ -962,6 +1035,16 @@ def _pixels_to_world(frame, u: np.ndarray, v: np.ndarray, z: np.ndarray | None =
     zz = np.ones(np.shape(u)) if z is None else z
     cam = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz])
     return T[:3, :3] @ cam if z is None else T[:3, :3] @ cam + T[:3, 3:4]
+
+
+def _yaw_of(T: np.ndarray) -> float:
+    """Heading [rad] of a 4×4 pose's x axis about the world vertical."""
+    return math.atan2(T[1, 0], T[0, 0])
+
+
+def _wrap_half_turn(angle: float) -> float:
+    """``angle`` wrapped to [−π/2, π/2): the candidates are scored at both yaws 180° apart."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
 
 
 def _inside_limits(q: np.ndarray, arm, margin: float) -> bool:
