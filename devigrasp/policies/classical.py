@@ -53,8 +53,10 @@ attention), for each candidate transformed into the arm-base frame by the curren
   profile too.
 
 A candidate that fails in the episode (pre-grasp or grasp not reached in
-``max_reach_steps``, the jaw blocked on the object, closed on nothing) is excluded from the
-re-plans that follow.
+``max_reach_steps``, the jaw blocked on the object, closed on nothing, a corner pinched:
+``min_pinch_fraction``, or the object slipped out in the lift: ``drop_steps``) is excluded
+from the re-plans that follow; after a drop the hand opens, goes back to the ready pose and
+ALIGN re-plans from a fresh estimate.
 """
 
 from __future__ import annotations
@@ -949,8 +951,8 @@ class ClassicalGraspPolicy:
                     plan = self._plan_grasp(obs, self.object_world)
                 if plan is not None:
                     self._set_plan(plan)
-                    self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm, turned {math.degrees(turned):.0f}°:"
-                                    f" re-planned (candidate {plan[4]})")
+                    how = f", turned {math.degrees(turned):.0f}°" if self.estimator is None else ""
+                    self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm{how}: re-planned (candidate {plan[4]})")
 
         g_open = self._open_command()
         if self.phase in (Phase.PREGRASP, Phase.GRASP):
