@@ -27,7 +27,7 @@ from .errors import (
     TorqueLimitExceeded,
 )
 from .gait import FootholdPlanner, GaitConfig, GaitScheduler, flat_ground, swing_point
-from .gripper import GripperConfig, GripperController
+from .gripper import GripperConfig, GripperController, tip_aperture
 from .model import RobotModel, RobotSpec, matrix_to_rpy, quat_to_matrix, rpy_to_matrix
 from .state import RobotState
 from .wbc import SafeHold, WBCConfig, WholeBodyController, WholeBodyQP

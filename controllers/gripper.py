@@ -47,6 +47,11 @@ class GripperConfig:
             raise ConfigError("gripper torques must be > 0 N·m")
 
 
+def tip_aperture(q: float) -> float:
+    """Tip aperture [m] of the Z1 gripper at ``jointGripper`` angle ``q`` [rad] (0 closed)."""
+    return 0.1 * math.sin(abs(q))
+
+
 class GripperController:
     def __init__(self, cfg: GripperConfig | None = None, dt: float = 0.01):
         self.cfg = cfg = cfg or GripperConfig()
@@ -68,7 +73,7 @@ class GripperController:
 
     def update(self, q: float, dq: float) -> tuple[float, float]:
         """Measured jaw angle/velocity in, ``(target angle [rad], max torque [N·m])`` out."""
-        self.aperture = 0.1 * math.sin(abs(q))
+        self.aperture = tip_aperture(q)
         self._still = self._still + self.dt if abs(dq) < self.cfg.still_velocity else 0.0
         self.holding = self.closed and self._still >= self.cfg.settle_time and self.aperture > self.cfg.min_aperture
         if self.closed:

@@ -8,6 +8,17 @@ import pytest
 from devigrasp.task import ACTION_SCALE, GraspTask, TaskConfig, TaskError, denormalize_action, normalize_action
 
 
+def _drive_to_pregrasp(task, pol, obs, max_steps: int = 80):
+    """Step ``task`` under ``pol`` until it enters PREGRASP; the observation there."""
+    from devigrasp.policies import Phase
+
+    for _ in range(max_steps):
+        obs = task.step(pol.act(obs)).observation
+        if pol.phase == Phase.PREGRASP:
+            return obs
+    raise AssertionError(f"no pre-grasp in {max_steps} steps: {pol.log}")
+
+
 @pytest.fixture(scope="module")
 def task():
     t = GraspTask(TaskConfig(level="difficult", object="box_cube_050"))
@@ -116,11 +127,7 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
     obs = task.reset(5)
     pol = ClassicalGraspPolicy("thm")
     pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
-    for _ in range(80):
-        obs = task.step(pol.act(obs)).observation
-        if pol.phase == Phase.PREGRASP:
-            break
-    assert pol.phase == Phase.PREGRASP, pol.log
+    obs = _drive_to_pregrasp(task, pol, obs)
     index, T_aim, stage = pol.grasp_aim  # what a pointer-head learner is labelled with
     assert index == pol._plan[4] and T_aim is pol._plan[2] and stage == "pregrasp"
     for view in obs.views.values():
@@ -154,11 +161,7 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     pol = ClassicalGraspPolicy("oracle")
     pol.reset(obs, grasps, task.object_spec.size)
     assert not pol.adopt(obs, 0), "nothing to adopt while approaching"
-    for _ in range(80):
-        obs = task.step(pol.act(obs)).observation
-        if pol.phase == Phase.PREGRASP:
-            break
-    assert pol.phase == Phase.PREGRASP, pol.log
+    obs = _drive_to_pregrasp(task, pol, obs)
     mine = pol._plan[4]
     others = [i for i in range(len(grasps.widths)) if i != mine
               and pol._plan_grasp(obs, pol.object_world, only=(i, 0.0)) is not None]
@@ -220,11 +223,7 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     grasps = grasps_for(task.object_spec)
     pol = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True))
     pol.reset(obs, grasps, task.object_spec.size)
-    for _ in range(80):
-        obs = task.step(pol.act(obs)).observation
-        if pol.phase == Phase.PREGRASP:
-            break
-    assert pol.phase == Phase.PREGRASP, pol.log
+    obs = _drive_to_pregrasp(task, pol, obs)
     hand = obs.arm_base_world @ obs.ee_pose_arm_base
     far = replace(obs, gripper_holding=True)                      # holding, but not the object
     pol.act(far)
@@ -254,11 +253,11 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     assert own._lift_index <= 1
 
 
-
 def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candidate(task):
     """An oracle target turned in place re-plans the grasp; jaws that stop far narrower than
-    the candidate's width (a corner pinched) give the candidate up before the lift; jaws that close fully during the lift (the object slipped
-    out) open, back off and re-plan, rather than hold an empty hand to the timeout."""
+    the candidate's width (a corner pinched) give the candidate up before the lift; jaws that
+    close fully during the lift (the object slipped out) open, back off and re-plan, rather
+    than hold an empty hand to the timeout."""
     import math
     from dataclasses import replace
 
@@ -269,11 +268,7 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     obs = task.reset(2)
     pol = ClassicalGraspPolicy("oracle")
     pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
-    for _ in range(80):
-        obs = task.step(pol.act(obs)).observation
-        if pol.phase == Phase.PREGRASP:
-            break
-    assert pol.phase == Phase.PREGRASP, pol.log
+    obs = _drive_to_pregrasp(task, pol, obs)
     # the (oracle's) object turned 20° in place, as a nudge of the open jaws turns it: re-plan
     from controllers.model import rpy_to_matrix
 

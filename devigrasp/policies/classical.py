@@ -67,11 +67,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controllers.gripper import tip_aperture
 from controllers.model import matrix_to_rpy, rpy_to_matrix
 
 from ..task import ACTION_SCALE, StepObservation, normalize_action
 
 CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
+
+JAWS_SHUT = 0.02
+"""[rad] ``|jointGripper|`` below this: the jaws are shut on nothing (CLOSE, and a drop in the lift)."""
 
 ESTIMATOR_OPTIONS = {
     "ema": {"alpha": 0.3},
@@ -162,7 +166,7 @@ class ClassicalConfig:
     65 mm tea box pinched at 15 mm) and 9 % (a screwdriver) slipped out in the lift; the
     lowest that held was 51 % (a soap box)."""
     drop_steps: int = 2
-    """LIFT/HOLD: the jaws fully closed (|q| < 0.02 rad) this many steps: the object has
+    """LIFT/HOLD: the jaws fully closed (``JAWS_SHUT``) this many steps: the object has
     slipped out. Open, go back to the ready pose and re-plan from a fresh estimate (before,
     the policy held an empty hand to the timeout: a 5 cm cube pinched off-centre slid out
     at 0.25 m)."""
@@ -985,10 +989,10 @@ class ClassicalGraspPolicy:
 
         if self.phase == Phase.CLOSE:
             self._counter += 1
-            fully_closed = abs(obs.gripper_q) < 0.02
+            fully_closed = abs(obs.gripper_q) < JAWS_SHUT
             if obs.gripper_holding or (self._counter >= cfg.close_steps and not fully_closed
                                        and self._counter >= 2 * cfg.close_steps):
-                aperture, width = 0.1 * math.sin(abs(obs.gripper_q)), self._plan[3]
+                aperture, width = tip_aperture(obs.gripper_q), self._plan[3]
                 if aperture < cfg.min_pinch_fraction * width and self._retries < cfg.max_retries:
                     self._retries += 1
                     self._fail_candidate(obs, f"pinched {aperture * 1e3:.0f} mm of a {width * 1e3:.0f} mm grasp")
@@ -1009,7 +1013,7 @@ class ClassicalGraspPolicy:
             return self._toward(obs, back, g_open)
 
         # LIFT (along the joint-space path) and HOLD
-        self._closed_steps = self._closed_steps + 1 if abs(obs.gripper_q) < 0.02 else 0
+        self._closed_steps = self._closed_steps + 1 if abs(obs.gripper_q) < JAWS_SHUT else 0
         if self._closed_steps >= cfg.drop_steps:
             return self._dropped(obs)
         if self.phase == Phase.LIFT:
