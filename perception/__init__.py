@@ -37,7 +37,7 @@ from .estimators import (
     ThmEstimator,
     make_estimator,
 )
-from .frame import MAX_VALID_DEPTH, CameraFrame, backproject, default_intrinsics, look_at
+from .frame import MAX_VALID_DEPTH, CameraFrame, backproject, default_intrinsics, look_at, point_visibility
 from .memory import Hypothesis, RecoveryOutput, TargetHoldMemory, TargetRecovery
 
 __all__ = [
@@ -75,4 +75,5 @@ __all__ = [
     "get_level",
     "look_at",
     "make_estimator",
+    "point_visibility",
 ]

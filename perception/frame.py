@@ -31,6 +31,7 @@ __all__ = [
     "default_intrinsics",
     "look_at",
     "mask_stats",
+    "point_visibility",
 ]
 
 DEFAULT_WIDTH = 96
@@ -272,3 +273,47 @@ def backproject(
     if stats.n_valid < min_pixels:
         return None
     return point_from_stats(frame, stats, surface_offset)
+
+
+VISIBILITY = ("visible", "occluded", "outside", "unknown")
+"""What :func:`point_visibility` returns."""
+
+
+def point_visibility(frame: CameraFrame, point_world, *, margin: float = 0.05, window: int = 1) -> str:
+    """Whether ``frame``'s camera could see the world point ``point_world`` [m].
+
+    The point is projected with ``K`` and ``T_world_camera``; the valid depths in the
+    ``(2·window + 1)²`` pixels around its pixel decide:
+
+    - ``"outside"``: behind the camera or off the image;
+    - ``"occluded"``: their median is more than ``margin`` nearer than the point (something,
+      e.g. the robot's own gripper, stands in front of it);
+    - ``"visible"``: the line of sight is clear; a target missing from the mask there is a
+      real loss (dropped mask, or the target moved);
+    - ``"unknown"``: no valid depth around the pixel.
+
+    A tracker uses it to tell a target hidden for a known reason (held through the
+    occlusion) from one that is simply gone.
+    """
+    if not isinstance(frame, CameraFrame):
+        raise InvalidTypeError(f"frame must be a CameraFrame, got {type(frame).__name__}")
+    p = _v.point3("point_world", point_world)
+    margin = _v.real("margin", margin, lo=0.0)
+    window = _v.integer("window", window, lo=0)
+    T = frame.T_world_camera
+    pc = T[:3, :3].T @ (p - T[:3, 3])
+    if pc[2] <= 1e-6:
+        return "outside"
+    uvw = frame.K @ pc
+    u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
+    H, W = frame.depth.shape
+    iu, iv = int(round(u)), int(round(v))
+    if not (0 <= iu < W and 0 <= iv < H):
+        return "outside"
+    patch = frame.depth[max(0, iv - window): iv + window + 1, max(0, iu - window): iu + window + 1]
+    z = patch[np.isfinite(patch) & (patch > 0) & (patch <= MAX_VALID_DEPTH)]
+    if z.size == 0:
+        return "unknown"
+    return "occluded" if float(np.median(z)) < pc[2] - margin else "visible"
+
+

@@ -18,6 +18,7 @@ from perception import (
     default_intrinsics,
     describe_view,
     look_at,
+    point_visibility,
 )
 from perception.synthetic import BALL_SURFACE_OFFSET, BallScene, render_ball
 
@@ -60,6 +61,32 @@ def test_backproject_surface_point_and_none_cases():
     few[27, 47:49] = True
     assert backproject(fr.with_images(few, fr.depth)) is None
     assert backproject(fr.with_images(few, fr.depth), min_pixels=2) is not None
+
+
+def test_point_visibility_tells_a_hidden_target_from_a_gone_one():
+    """A ball 1 m ahead: its centre is visible in the plain render; a plate 0.3 m from the
+    camera over its pixel hides it; behind the camera or off the image it is outside; a depth
+    hole there is unknown. The target's mask plays no part (a dropped mask is still visible)."""
+    K = default_intrinsics()
+    T = look_at([0, 0, 0.5], [1.0, 0, 0.5])
+    centre = np.array([1.0, 0.0, 0.5])
+    fr = render_ball(centre, 0.05, K, T)
+    # the ball's own front surface lies 5 cm before its centre: inside the margin it is seen
+    assert point_visibility(fr, centre, margin=0.06) == "visible"
+    assert point_visibility(fr, centre, margin=0.02) == "occluded"
+    no_mask = fr.with_images(np.zeros_like(fr.mask), fr.depth)
+    assert point_visibility(no_mask, centre, margin=0.06) == "visible"
+    depth = fr.depth.copy()
+    depth[20:34, 40:56] = 0.3  # a plate in front of the ball
+    assert point_visibility(fr.with_images(fr.mask, depth), centre) == "occluded"
+    depth[:] = 0.0
+    assert point_visibility(fr.with_images(fr.mask, depth), centre) == "unknown"
+    assert point_visibility(fr, [-1.0, 0.0, 0.5]) == "outside"  # behind
+    assert point_visibility(fr, [1.0, 2.0, 0.5]) == "outside"  # 63° left, beyond the 34.5° half FOV
+    with pytest.raises(InvalidInputError, match="point_world"):
+        point_visibility(fr, [np.nan, 0, 0])
+    with pytest.raises(InvalidTypeError, match="CameraFrame"):
+        point_visibility(fr.mask, centre)
 
 
 def test_frame_validation():

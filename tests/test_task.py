@@ -117,9 +117,10 @@ def test_lost_target_makes_the_policy_stop(task):
 
 
 def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
-    """Lost in the pre-grasp (the hand hides the object from both cameras): the hand first
-    stands still, then goes back to the pose that looks at the last estimate (never toward the
-    grasp), the base never moves and the gripper stays open; the plan restarts at the pre-grasp."""
+    """Lost in the pre-grasp (no mask in either view, with a clear line of sight to the
+    estimate: a real loss): the hand first stands still, then goes back to the pose that looks
+    at the last estimate (never toward the grasp), the base never moves and the gripper stays
+    open; the plan restarts at the pre-grasp."""
     from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from devigrasp.task import denormalize_action
@@ -147,6 +148,34 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
     assert np.linalg.norm(u) > 0, "then it moves"
     assert np.linalg.norm(obs.ee_goal[:3] + u - T_look[:3, 3]) < np.linalg.norm(obs.ee_goal[:3] - T_look[:3, 3])
     assert pol._resume == Phase.PREGRASP and any("back off to look" in m for m in pol.log)
+
+
+def test_target_hidden_by_the_hand_is_held_then_counts_as_lost(task):
+    """In the pre-grasp the jaws fill both views (no mask, every depth 5 cm from the camera):
+    the target is hidden, not gone, so the hand keeps on with the held estimate past
+    ``max_estimate_age``, up to ``occluded_max_age``; then the usual stop and wait."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+
+    obs = task.reset(5)
+    pol = ClassicalGraspPolicy("thm")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    obs = _drive_to_pregrasp(task, pol, obs)
+    age0 = pol.last_estimate.age
+    for view in obs.views.values():
+        view.mask[:] = False
+        view.depth[:] = 0.05
+    n_age, n_hidden = pol.cfg.max_estimate_age, pol.cfg.occluded_max_age
+    assert n_hidden > n_age + 4
+    phases = []
+    for _ in range(n_hidden + 3):
+        a = pol.act(obs)
+        phases.append(pol.phase)
+    held = n_hidden - age0 - 1
+    assert Phase.WAIT not in phases[:held], "hidden by the hand: held, not lost"
+    assert phases[held] in (Phase.PREGRASP, Phase.GRASP) and pol.object_world is not None
+    assert phases[-1] == Phase.WAIT and a[7] == 0 and a[8] == 0
+    assert any("hidden by the hand" in m for m in pol.log)
 
 
 def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):

@@ -69,6 +69,7 @@ import numpy as np
 
 from controllers.gripper import tip_aperture
 from controllers.model import matrix_to_rpy, rpy_to_matrix
+from perception import point_visibility
 
 from ..task import ACTION_SCALE, StepObservation, normalize_action
 
@@ -219,6 +220,16 @@ class ClassicalConfig:
     """An estimate not refreshed by a measurement for more steps than this counts as lost
     (1.3 s): short holds are what THM and the filters are for; acting longer on a stale
     estimate would be charging on."""
+    occluded_max_age: int = 24
+    """PREGRASP/GRASP: an estimate older than ``max_estimate_age`` still counts, up to this age,
+    while no camera has a clear line of sight to it (``perception.point_visibility``: something,
+    here the robot's own jaws, stands nearer at its pixel, or it is off every image). The
+    wrist camera looks past the open jaws, and a thin tool or a low box under the pre-grasp
+    drops behind the near jaw: thm at level ``none`` lost a screwdriver there on every try
+    and waited, backed off and came back to the timeout. A view that could see the point but
+    has no target in it is a real loss (a dropped mask, a moved object): the usual limit."""
+    occlusion_margin: float = 0.05
+    """[m] how much nearer than the estimate the depth at its pixel must be to hide it."""
     visible_height_fraction: float = 0.5
     """Fallback only (no support surface seen yet): base z = estimate z − this · height."""
     support_window: int = 20
@@ -300,6 +311,7 @@ class ClassicalGraspPolicy:
         self._excluded: set = set()
         self._unreachable = 0
         self._lost_steps = 0
+        self._occluded_logged = False
         self._edge_world = None
         self._closed_steps = 0
         self._stepped_in = False
@@ -338,7 +350,11 @@ class ClassicalGraspPolicy:
             observations.append(o)
         est = self.estimator.update(observations, obs.time)
         self.last_estimate = est
-        if not est.valid or est.position is None or est.age > self.cfg.max_estimate_age:
+        if not est.valid or est.position is None:
+            return None
+        if est.age <= self.cfg.max_estimate_age:
+            self._occluded_logged = False
+        elif not self._hidden_by_the_hand(obs, est):
             return None
         origin = np.asarray(est.position, float).copy()
         if self._support:
@@ -350,6 +366,19 @@ class ClassicalGraspPolicy:
         T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
         T[:3, 3] = origin
         return T
+
+    def _hidden_by_the_hand(self, obs: StepObservation, est) -> bool:
+        """In the final reach, a stale estimate that no camera could see (``occluded_max_age``)."""
+        if self.phase not in (Phase.PREGRASP, Phase.GRASP) or est.age > self.cfg.occluded_max_age:
+            return False
+        p = np.asarray(est.position, float)
+        for frame in obs.views.values():
+            if point_visibility(frame, p, margin=self.cfg.occlusion_margin) in ("visible", "unknown"):
+                return False
+        if not self._occluded_logged:
+            self._occluded_logged = True
+            self.log.append(f"{obs.step}: target hidden by the hand in {self.phase.value}: hold its estimate")
+        return True
 
     @staticmethod
     def _along_axis_offset(frame) -> np.ndarray:
