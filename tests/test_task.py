@@ -178,6 +178,65 @@ def test_target_hidden_by_the_hand_is_held_then_counts_as_lost(task):
     assert any("hidden by the hand" in m for m in pol.log)
 
 
+def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_come_back(task):
+    """GRASP with the goal on the grasp (within 2 mm, as the base's creep leaves it) and the
+    hand 3 cm above it, coming no nearer: blocked after 4 steps (before the 6-step goal dwell),
+    retreat without that candidate. And in ALIGN, when only failed candidates reach after a
+    re-approach, they are tried again rather than re-approaching to the timeout."""
+    from dataclasses import replace
+
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+    from controllers.model import matrix_to_rpy
+
+    obs = task.reset(2)
+    pol = ClassicalGraspPolicy("oracle")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    obs = _drive_to_pregrasp(task, pol, obs)
+    plan = pol._plan
+    T = np.linalg.inv(obs.arm_base_world) @ plan[1]
+    goal = np.concatenate([T[:3, 3] + [0.0015, 0.0, 0.0], matrix_to_rpy(T[:3, :3])])
+    above = T.copy()
+    above[2, 3] += 0.03
+    stuck = replace(obs, ee_goal=goal, ee_pose_arm_base=above)
+    pol.phase, pol._gap_hist = Phase.GRASP, []
+    for k in range(4):
+        assert pol.phase == Phase.GRASP, (k, pol.log[-1])
+        pol.act(stuck)
+    assert pol.phase == Phase.RETREAT and "blocked short of the grasp" in pol.log[-1]
+    assert (plan[4], plan[5]) in pol._excluded
+
+    n = len(pol.grasps.widths)
+    pol._excluded = {(i, y) for i in range(n) for y in (0.0, np.pi)}
+    pol._unreachable, pol.phase, pol._counter = 1, Phase.ALIGN, pol.cfg.max_align_steps
+    pol.act(obs)
+    assert pol.phase == Phase.PREGRASP and "only failed candidates reach" in pol.log[-2], pol.log[-3:]
+    assert not pol._excluded
+
+
+def test_the_retreat_carries_on_without_the_target_and_align_then_waits(task):
+    """A retreat backs off to a fixed pose: losing the target there does not stop it; the
+    ALIGN after it waits for the target as usual."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy, Phase
+
+    obs = task.reset(5)
+    pol = ClassicalGraspPolicy("thm")
+    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
+    obs = _drive_to_pregrasp(task, pol, obs)
+    pol._fail_candidate(obs, "test")
+    for view in obs.views.values():
+        view.mask[:] = False
+    phases = []
+    for _ in range(pol.cfg.max_estimate_age + 16):
+        pol.act(obs)
+        phases.append(pol.phase)
+    n_retreat = phases.index(Phase.ALIGN) if Phase.ALIGN in phases else phases.index(Phase.WAIT)
+    assert n_retreat > pol.cfg.max_estimate_age, "the retreat ran past the estimate's age limit"
+    assert set(phases[:n_retreat]) == {Phase.RETREAT}
+    assert phases[-1] == Phase.WAIT and pol._resume == Phase.ALIGN
+
+
 def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     """DAgger's hook for a pointer-head learner: the oracle switches its pre-grasp to the
     learner's candidate when that one is reachable, and refuses outside the pre-grasp, for

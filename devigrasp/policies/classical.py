@@ -157,6 +157,11 @@ class ClassicalConfig:
     blocked_steps: int = 6
     """GRASP: the goal has sat on the grasp this many steps but the EE is not there: a jaw is
     on the object (estimate off) -> retreat and re-plan."""
+    blocked_goal_gap: float = 0.005
+    """[m] GRASP: the hand, farther from the grasp than ``_reached``'s loose tolerance (16 mm),
+    came no nearer in 3 steps (by 2 mm) while the goal is this near it: blocked as well. The base creeps back 1–3 mm a step while the arm presses
+    on the object, which keeps the 1 mm goal test of ``blocked_steps`` from counting: a soap
+    box's hand stood 29 mm above its grasp for 11 steps until ``max_reach_steps`` gave it up."""
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
@@ -223,7 +228,8 @@ class ClassicalConfig:
     occluded_max_age: int = 24
     """PREGRASP/GRASP: an estimate older than ``max_estimate_age`` still counts, up to this age,
     while no camera has a clear line of sight to it (``perception.point_visibility``: something,
-    here the robot's own jaws, stands nearer at its pixel, or it is off every image). The
+    here the robot's own jaws, stands nearer at its pixel, or it is off every image, or no
+    depth there: a dropped mask takes its depth along) two steps running. The
     wrist camera looks past the open jaws, and a thin tool or a low box under the pre-grasp
     drops behind the near jaw: thm at level ``none`` lost a screwdriver there on every try
     and waited, backed off and came back to the timeout. A view that could see the point but
@@ -312,6 +318,8 @@ class ClassicalGraspPolicy:
         self._unreachable = 0
         self._lost_steps = 0
         self._occluded_logged = False
+        self._visible_misses = 0
+        self._gap_hist: list = []
         self._edge_world = None
         self._closed_steps = 0
         self._stepped_in = False
@@ -353,7 +361,7 @@ class ClassicalGraspPolicy:
         if not est.valid or est.position is None:
             return None
         if est.age <= self.cfg.max_estimate_age:
-            self._occluded_logged = False
+            self._occluded_logged, self._visible_misses = False, 0
         elif not self._hidden_by_the_hand(obs, est):
             return None
         origin = np.asarray(est.position, float).copy()
@@ -368,13 +376,16 @@ class ClassicalGraspPolicy:
         return T
 
     def _hidden_by_the_hand(self, obs: StepObservation, est) -> bool:
-        """In the final reach, a stale estimate that no camera could see (``occluded_max_age``)."""
+        """In the final reach, a stale estimate that no camera could see (``occluded_max_age``):
+        lost once a view had a clear line of sight to it and no target in it twice running
+        (once may be the estimate's error placing the point beside the object)."""
         if self.phase not in (Phase.PREGRASP, Phase.GRASP) or est.age > self.cfg.occluded_max_age:
             return False
         p = np.asarray(est.position, float)
-        for frame in obs.views.values():
-            if point_visibility(frame, p, margin=self.cfg.occlusion_margin) in ("visible", "unknown"):
-                return False
+        seen = any(point_visibility(f, p, margin=self.cfg.occlusion_margin) == "visible" for f in obs.views.values())
+        self._visible_misses = self._visible_misses + 1 if seen else 0
+        if self._visible_misses >= 2:
+            return False
         if not self._occluded_logged:
             self._occluded_logged = True
             self.log.append(f"{obs.step}: target hidden by the hand in {self.phase.value}: hold its estimate")
@@ -851,7 +862,9 @@ class ClassicalGraspPolicy:
         self._aim = None
         T_obj = self._estimate_object(obs)
         holding_phase = self.phase in (Phase.CLOSE, Phase.LIFT, Phase.HOLD)
-        if T_obj is None and not holding_phase:
+        # RETREAT backs away to a fixed pose and needs no target: it carries on when the target
+        # is lost (it stopped and waited there before, 3–8 steps a time); ALIGN, next, waits
+        if T_obj is None and not holding_phase and self.phase != Phase.RETREAT:
             if self.phase != Phase.WAIT:
                 self._resume = self.phase
                 self.phase = Phase.WAIT
@@ -939,6 +952,14 @@ class ClassicalGraspPolicy:
             if self._counter < wait or ((not settled or not converged) and self._counter < cfg.max_align_steps):
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             plan = self._plan_grasp(obs, self.object_world)
+            if plan is None and self._excluded and self._unreachable >= 1:
+                # stepping closer did not help (the table holds the base back) and only the
+                # candidates that failed reach: a failure came from the estimate, not the
+                # candidate, so try them again on the refreshed estimate
+                self._excluded.clear()
+                plan = self._plan_grasp(obs, self.object_world)
+                if plan is not None:
+                    self.log.append(f"{obs.step}: only failed candidates reach: try them again")
             if plan is None:
                 # nothing reachable from here: step closer (or back) and try again
                 p = (T_ab_inv @ self.object_world)[:3, 3]
@@ -1000,14 +1021,21 @@ class ClassicalGraspPolicy:
         if self.phase == Phase.PREGRASP:
             pre = self._plan[2]
             if self._reached(obs, pre):
-                self.phase = Phase.GRASP
+                self.phase, self._gap_hist = Phase.GRASP, []
             return self._toward(obs, pre, g_open)
 
         if self.phase == Phase.GRASP:
             target = self._plan[1]
+            T_target = T_ab_inv @ target
+            goal_gap = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
+            self._gap_hist = (self._gap_hist + [np.linalg.norm(obs.ee_pose_arm_base[:3, 3] - T_target[:3, 3])])[-4:]
+            # still short of the loose reach (``_reached``'s 2 × tolerance) and no nearer in 3 steps
+            no_progress = (len(self._gap_hist) == 4 and self._gap_hist[-1] > 2 * cfg.position_tolerance
+                           and self._gap_hist[0] - self._gap_hist[-1] < 0.002)
             if self._reached(obs, target, tight=True) or (self._reached(obs, target) and self._stalled(obs)):
                 self.phase, self._counter = Phase.CLOSE, 0
-            elif self._goal_dwell(obs, target) >= cfg.blocked_steps:
+            elif (self._goal_dwell(obs, target) >= cfg.blocked_steps
+                  or (no_progress and goal_gap < cfg.blocked_goal_gap)):
                 # blocked short of the grasp (a jaw landed on the object: the estimate is off)
                 if self._retries < cfg.max_retries:
                     self._retries += 1
