@@ -7,7 +7,10 @@ end-effector to the chosen candidate backed off ``pregrasp_offset`` along its ap
 gripper open to the object's width plus a margin) → ``grasp`` (advance along the approach
 axis, close) → ``lift`` → ``hold``. A ``wait`` phase stops the base and the arm whenever the
 target estimate is invalid, so the policy never charges toward a stale goal; it resumes the
-interrupted phase when the estimate comes back.
+interrupted phase when the estimate comes back. In the final reach (``pregrasp``, ``grasp``) a
+target no camera has a line of sight to (the open jaws stand in front of it:
+``perception.point_visibility``) is hidden, not lost, and its estimate is held up to
+``occluded_max_age`` steps; a ``retreat`` backs off to a fixed pose and needs no target.
 
 **What the policy knows.** The robot's own pose (odometry) and arm state; the identity of the
 object (its size and candidate set, as a known-object grasp pipeline does); and, per step, the
@@ -53,10 +56,12 @@ attention), for each candidate transformed into the arm-base frame by the curren
   profile too.
 
 A candidate that fails in the episode (pre-grasp or grasp not reached in
-``max_reach_steps``, the jaw blocked on the object, closed on nothing, a corner pinched:
-``min_pinch_fraction``, or the object slipped out in the lift: ``drop_steps``) is excluded
-from the re-plans that follow; after a drop the hand opens, goes back to the ready pose and
-ALIGN re-plans from a fresh estimate.
+``max_reach_steps``, the jaw blocked on the object: ``blocked_steps``, ``blocked_goal_gap``,
+closed on nothing, a corner pinched: ``min_pinch_fraction``, or the object slipped out in the
+lift: ``drop_steps``) is excluded from the re-plans that follow, until only failed candidates
+reach after a re-approach (the failures come from the estimate, so they are tried again);
+after a drop the hand opens, goes back to the ready pose and ALIGN re-plans from a fresh
+estimate.
 """
 
 from __future__ import annotations
