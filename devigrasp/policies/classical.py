@@ -164,9 +164,10 @@ class ClassicalConfig:
     on the object (estimate off) -> retreat and re-plan."""
     blocked_goal_gap: float = 0.005
     """[m] GRASP: the hand, farther from the grasp than ``_reached``'s loose tolerance (16 mm),
-    came no nearer in 3 steps (by 2 mm) while the goal is this near it: blocked as well. The base creeps back 1–3 mm a step while the arm presses
-    on the object, which keeps the 1 mm goal test of ``blocked_steps`` from counting: a soap
-    box's hand stood 29 mm above its grasp for 11 steps until ``max_reach_steps`` gave it up."""
+    came no nearer in 3 steps (by 2 mm) while the goal is this near it: blocked as well. The
+    base creeps back 1–3 mm a step while the arm presses on the object, which keeps the 1 mm
+    goal test of ``blocked_steps`` from counting: a soap box's hand stood 29 mm above its
+    grasp for 11 steps until ``max_reach_steps`` gave it up."""
     max_reach_steps: int = 40
     """Steps PREGRASP + GRASP may take before the candidate is given up."""
     close_steps: int = 3
@@ -387,7 +388,8 @@ class ClassicalGraspPolicy:
         if self.phase not in (Phase.PREGRASP, Phase.GRASP) or est.age > self.cfg.occluded_max_age:
             return False
         p = np.asarray(est.position, float)
-        seen = any(point_visibility(f, p, margin=self.cfg.occlusion_margin) == "visible" for f in obs.views.values())
+        seen = any(point_visibility(f, p, margin=self.cfg.occlusion_margin) == "visible"
+                   for f in obs.views.values())
         self._visible_misses = self._visible_misses + 1 if seen else 0
         if self._visible_misses >= 2:
             return False
