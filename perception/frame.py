@@ -275,10 +275,6 @@ def backproject(
     return point_from_stats(frame, stats, surface_offset)
 
 
-VISIBILITY = ("visible", "occluded", "outside", "unknown")
-"""What :func:`point_visibility` returns."""
-
-
 def point_visibility(frame: CameraFrame, point_world, *, margin: float = 0.05, window: int = 1) -> str:
     """Whether ``frame``'s camera could see the world point ``point_world`` [m].
 
