@@ -5,7 +5,8 @@ the tip aperture is ≈ 0.1·sin|q| m. The controller does not put the gripper i
 torque QP (its jaw inertia is ~1e-4 kg·m²: an explicit PD at 100 Hz with held torques is
 unstable, ROBOT-NOTES pitfall 7). It commands a position target with a force bound, which the
 gripper's own servo (PyBullet's motor in simulation) tracks: closing presses with at most
-``close_torque`` N·m, so a grasped object is squeezed with a bounded force.
+``close_torque`` N·m (or the force bound of the close command, ``command(..., torque=)``), so
+a grasped object is squeezed with a bounded force.
 
 ``holding``: the gripper was commanded closed, the jaw has stopped (|dq| below
 ``still_velocity`` for ``settle_time``) and is still open wider than ``min_aperture``: the
@@ -25,7 +26,7 @@ class GripperConfig:
     open_angle: float = -0.7
     """[rad] target when open (≈ 64 mm tip aperture); must be in [-1.2, 0]"""
     close_torque: float = 2.0
-    """[N·m] force bound when closing. 4 N·m (ROBOT-NOTES: 1.5 dropped a box from a stiff,
+    """[N·m] force bound when closing and the command names none. 4 N·m (ROBOT-NOTES: 1.5 dropped a box from a stiff,
     position-controlled arm) squeezed balls out of the jaws on the legged robot: the jaws
     close in a V that pushes a round object toward the tips and the hand up, and the
     whole-body controller's compliant arm gave way 5 cm, so the contacts slid over the ball
@@ -61,8 +62,14 @@ class GripperController:
         self._still = 0.0
         self.holding = False
         self.aperture = 0.0
+        self.close_torque = cfg.close_torque
 
-    def command(self, closed: bool, open_angle: float | None = None) -> None:
+    def command(self, closed: bool, open_angle: float | None = None, torque: float | None = None) -> None:
+        """Close (with at most ``torque`` N·m; None: ``cfg.close_torque``) or open (to
+        ``open_angle`` [rad]; None: the last one)."""
+        if torque is not None and not (math.isfinite(torque) and torque > 0):
+            raise ConfigError(f"gripper torque must be a finite force bound > 0 N·m, got {torque}")
+        self.close_torque = self.cfg.close_torque if torque is None else float(torque)
         if open_angle is not None:
             if not -1.2 <= open_angle <= 0.0:
                 raise ConfigError(f"open_angle must be in [-1.2, 0] rad, got {open_angle}")
@@ -77,5 +84,5 @@ class GripperController:
         self._still = self._still + self.dt if abs(dq) < self.cfg.still_velocity else 0.0
         self.holding = self.closed and self._still >= self.cfg.settle_time and self.aperture > self.cfg.min_aperture
         if self.closed:
-            return 0.0, self.cfg.close_torque
+            return 0.0, self.close_torque
         return self.open_angle, self.cfg.open_torque

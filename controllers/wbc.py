@@ -313,7 +313,7 @@ class WholeBodyController:
         self.command = cmd
         if cmd.ee_pos is not None:
             self._R_goal = rpy_to_matrix(*cmd.ee_rpy)
-        self.gripper.command(cmd.gripper_closed, cmd.gripper_open_angle)
+        self.gripper.command(cmd.gripper_closed, cmd.gripper_open_angle, cmd.gripper_torque)
 
     def reset(self, state: RobotState) -> None:
         m = self.model

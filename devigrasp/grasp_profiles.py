@@ -8,7 +8,8 @@ how the one-moving-jaw Z1 is placed and driven to realise it:
 - ``fixed_jaw_clearance``: the fixed pad is placed this far off the fixed contact (the moving
   jaw pushes the object onto it while closing);
 - ``open_margin``: tip aperture before closing = width + margin;
-- ``close_torque``: the gripper's force bound while closing and holding [N·m];
+- ``close_torque``: the gripper's force bound while closing and holding [N·m] (the task's
+  close command ``g`` = −torque / 4 N·m, ``controllers.command.close_command``);
 - ``approach_tilt`` / ``tilt_weight``: preferred angle of the approach from straight down
   [rad] and the weight of that preference when candidates are ranked;
 - ``min_pinch_height``: lowest contact midpoint above the resting plane [m] a candidate may
@@ -84,7 +85,9 @@ class GraspProfile:
     """Preferred along-jaw position of the contact midpoint (gripperStator frame)."""
     fixed_jaw_clearance: float = 0.008
     open_margin: float = 0.038
-    close_torque: float = 4.0
+    close_torque: float = 2.0
+    """2 N·m on the legged robot (``controllers.gripper.GripperConfig.close_torque`` says why:
+    4 N·m squeezed balls out of the compliant arm's jaws); the lab's studies below ran at 4."""
     approach_tilt: float = 0.0
     tilt_weight: float = 0.0
     min_pinch_height: float = 0.0
@@ -201,9 +204,11 @@ PROFILES: dict[str, GraspProfile] = {
         # soup/deep 8/8 at 3 mm and 5 mm (baseline 8 mm: 35/42 over all 7 bowls, 3 knocked).
     ),
     "mug": GraspProfile(
-        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, name="mug",
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, close_torque=3.5, name="mug",
         # classic/paper 6/8 at 3 mm, both failures unreachable from 0.42 m (baseline 24/36,
-        # all 12 failures unreachable).
+        # all 12 failures unreachable). Task (oracle, flat, the 11 mugs of seeds 0-8): the
+        # 3-5 mm rim pinch rotated out of the jaws in the lift's swing at 2 N·m, 7/11; 3.5 N·m
+        # 11/11.
     ),
     "tool": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.006, name="tool",

@@ -12,7 +12,9 @@ to [-1, 1] (``ACTION_SCALE`` maps it back):
   position is clipped to x ∈ [0, 0.7], y ∈ [-0.7, 0.7], z ∈ [-0.6, 0.6] m. As in VBC the goal
   rides with the robot: walking moves it in the world.
 - ``g`` ≥ 0 opens the gripper, to a tip aperture of ``0.03 + 0.067·g`` m (30 mm at 0, 97 mm
-  at 1: ``gripper_open_angle``), ``g`` < 0 closes it with a bounded force.
+  at 1: ``gripper_open_angle``), ``g`` < 0 closes it with the force bound 4 N·m·|g| (at least
+  0.5 N·m: ``controllers.command.gripper_torque``; the classical policy squeezes 2 N·m, g = −½,
+  and a mug's rim 3.5 N·m).
 - ``v`` ≤ 0.22 m/s forward and ``ω`` ≤ 0.6 rad/s yaw rate go to the gait.
 
 Success (DESIGN §4): the object is more than 0.35 m above its initial height, the
@@ -42,6 +44,7 @@ import numpy as np
 import pybullet as pb
 
 from controllers import Command, RobotModel, WholeBodyController
+from controllers.command import gripper_torque
 from controllers.model import matrix_to_rpy, rpy_to_matrix
 from perception import LEVELS, Degrader, get_level
 
@@ -314,6 +317,7 @@ class GraspTask:
         self.controller.set_command(Command(
             ee_pos=self._goal[:3].copy(), ee_rpy=self._goal[3:].copy(), gripper_closed=closed,
             gripper_open_angle=None if closed else gripper_open_angle(float(u[6])),
+            gripper_torque=gripper_torque(float(u[6])),
             v=float(u[7]), omega=float(u[8])))
         n_faults = len(self.bridge.faults)
         for _ in range(self.config.ticks_per_step):

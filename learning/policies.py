@@ -85,6 +85,10 @@ class TeacherPolicy:
     """``close_rule="arrive"``: the tight test's position [m] and rotation [rad] tolerance
     (the classical ``position_tolerance`` and ``rotation_tolerance``)."""
     close_steps = 3
+    close_command = -0.5
+    """``close_rule="arrive"``: the gripper command while the jaws are latched shut: 2 N·m of
+    the task's 4 N·m bound (``controllers.command.gripper_torque``), the squeeze the shipped
+    checkpoint was trained and benched with before the command's magnitude set the force."""
 
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
@@ -150,7 +154,7 @@ class TeacherPolicy:
             R = rotation_from_6d(out["free_r6"][0].numpy())
             u[:6] = target_command(out["free_p"][0].numpy(), R, f["xi"])
         if self._closed:
-            u[6] = -1.0
+            u[6] = self.close_command
         if pointer != self.last_pointer:
             self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
         self.last_pointer, self._last_stage = pointer, grasp

@@ -116,6 +116,10 @@ def test_gripper_closes_with_bounded_force_and_detects_holding():
     for _ in range(20):
         target, tau = g.update(-0.3, 0.0)
     assert target == 0.0 and tau == g.cfg.close_torque and g.holding
+    g.command(closed=True, torque=3.5)                    # the command's own force bound
+    assert g.update(-0.3, 0.0) == (0.0, 3.5)
+    with pytest.raises(ConfigError, match="torque"):
+        g.command(closed=True, torque=0.0)
     g.command(closed=True)
     for _ in range(20):
         g.update(0.0, 0.0)
@@ -160,5 +164,24 @@ def test_high_level_command_accumulates_and_clips():
     c = acc.step([0.5, 0.01, 0, 0, 0, 0.1, -1.0, 1.0, -2.0])
     assert np.allclose(c.ee_pos, [0.7, 0.01, 0.0]) and np.allclose(c.ee_rpy, [0, 0, 0.06])
     assert c.gripper_closed and c.v == 0.22 and c.omega == -0.6
+    assert c.gripper_torque == 4.0                       # g = -1: the strongest squeeze
     c = acc.step_normalized([-1, 0, 0, 0, 0, 0, 1, 0.5, 0])
     assert np.allclose(c.ee_pos, [0.68, 0.01, 0.0]) and not c.gripper_closed and c.v == pytest.approx(0.11)
+    assert c.gripper_torque is None
+
+
+def test_the_close_command_sets_the_squeeze():
+    """g < 0 closes with 4 N·m·|g|, never under 0.5 N·m; close_command inverts it."""
+    from controllers.command import close_command, gripper_torque
+
+    assert gripper_torque(0.0) is None and gripper_torque(0.3) is None
+    assert gripper_torque(-0.5) == 2.0 and gripper_torque(-0.875) == 3.5 and gripper_torque(-3.0) == 4.0
+    assert gripper_torque(-1e-6) == 0.5
+    for tau in (0.5, 2.0, 3.5, 4.0):
+        assert gripper_torque(close_command(tau)) == pytest.approx(tau)
+    assert close_command(9.0) == -1.0 and close_command(0.1) == -0.125
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ConfigError):
+            close_command(bad)
+    with pytest.raises(ConfigError, match="gripper_torque"):
+        Command(gripper_closed=True, gripper_torque=float("inf"))

@@ -696,8 +696,8 @@ def test_pointer_close_rule_latches_the_jaws_at_the_grasp_then_lifts_with_the_ga
             steps.append((round(float(u[6]), 2), pol.last_pointer))
     # 1: first step on the candidate (no latch yet); 2: close; 3-5: hold the grasp; 6: lift
     assert steps[0][0] > 0.9 and steps[0][1] == 0
-    assert steps[1:5] == [(-1.0, 0)] * 4, steps
-    assert steps[5] == (-1.0, None), steps
+    assert steps[1:5] == [(-0.5, 0)] * 4, steps                  # 2 N·m, as trained
+    assert steps[5] == (-0.5, None), steps
     assert any("close" in line for line in pol.log)
     # holding: the lift starts at once
     pol, obs = _pointer_policy_at_grasp("arrive")
@@ -706,7 +706,7 @@ def test_pointer_close_rule_latches_the_jaws_at_the_grasp_then_lifts_with_the_ga
         pol.act(obs)
         obs.gripper_holding = True
         u = pol.act(obs)
-    assert u[6] == -1.0 and pol.last_pointer is None
+    assert u[6] == pol.close_command == -0.5 and pol.last_pointer is None
     # closed on nothing (jaws fully shut, nothing held, after the close steps): open again
     pol, obs = _pointer_policy_at_grasp("arrive")
     with torch.no_grad():

@@ -321,7 +321,7 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     held = replace(obs, gripper_holding=True, object_pose_world=T_obj)
     u = pol.act(held)
     assert pol.phase == Phase.LIFT and "in the jaws in" in pol.log[-1]
-    assert u[6] == -1.0, "the jaws stay closed"
+    assert u[6] == -0.5, "the jaws stay closed, squeezing 2 N·m"
     first = pol._lift_path[0]
     assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"
     # a goal already up the path (a learner lifted faster): the labelling expert's waypoint
@@ -378,7 +378,10 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     pol.phase, pol._counter, pol._plan = Phase.CLOSE, 0, plan
     q_full = math.asin(0.95 * width / 0.1)
     u = pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))
-    assert pol.phase == Phase.LIFT and u[6] == -1.0
+    assert pol.phase == Phase.LIFT and u[6] == -0.5             # 2 N·m of the 4 N·m bound
+    category, pol._category = pol._category, "mug"              # a mug's rim: 3.5 N·m
+    assert pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))[6] == -0.875
+    pol._category = category
     # LIFT, jaws fully closed for drop_steps: dropped
     for _ in range(pol.cfg.drop_steps):
         assert pol.phase == Phase.LIFT

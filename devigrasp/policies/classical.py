@@ -72,6 +72,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controllers.command import close_command
 from controllers.gripper import tip_aperture
 from controllers.model import matrix_to_rpy, rpy_to_matrix
 from perception import point_visibility
@@ -816,6 +817,14 @@ class ClassicalGraspPolicy:
         width = self._plan[3]
         return self._profile(width).open_command(width)
 
+    def _close_command(self) -> float:
+        """g < 0 closes with the profile's force bound (``close_torque``: 2 N·m, a mug's rim
+        3.5 N·m; ``controllers.command.close_command`` maps it to g)."""
+        from ..grasp_profiles import profile_for
+
+        width = self._plan[3] if self._plan is not None else 0.05
+        return close_command(profile_for(self._category, width).close_torque)
+
     @property
     def hand_target(self) -> np.ndarray | None:
         """World 4×4 pose the last ``act`` moved the hand's goal toward (None: it held the
@@ -1060,14 +1069,14 @@ class ClassicalGraspPolicy:
                 if aperture < cfg.min_pinch_fraction * width and self._retries < cfg.max_retries:
                     self._retries += 1
                     self._fail_candidate(obs, f"pinched {aperture * 1e3:.0f} mm of a {width * 1e3:.0f} mm grasp")
-                    return self._toward(obs, self._plan[1], -1.0)
+                    return self._toward(obs, self._plan[1], self._close_command())
                 self._start_lift(obs)
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
                     self._retries += 1
                     self._fail_candidate(obs, "closed on nothing")
-            return self._toward(obs, self._plan[1], -1.0)
+            return self._toward(obs, self._plan[1], self._close_command())
 
         if self.phase == Phase.RETREAT:
             self._counter += 1
@@ -1094,8 +1103,8 @@ class ClassicalGraspPolicy:
                 target = self._lift_path[self._lift_index]
             if self._lift_index == len(self._lift_path) - 1 and self._reached(obs, target):
                 self.phase = Phase.HOLD
-            return self._toward(obs, target, -1.0)
-        return self._toward(obs, self._lift_path[-1], -1.0)
+            return self._toward(obs, target, self._close_command())
+        return self._toward(obs, self._lift_path[-1], self._close_command())
 
 
 def _pixels_to_world(frame, u: np.ndarray, v: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
