@@ -176,6 +176,46 @@ def test_sigkill_mid_run_then_resume_loses_and_duplicates_nothing(tmp_path, monk
     assert comparable(read_records(out)) == comparable(read_records(tmp_path / "whole"))
 
 
+def test_sigterm_stops_the_workers_and_keeps_the_finished_episodes(tmp_path, monkeypatch):
+    """``kill PID`` of a bench ends it as Ctrl-C does: no worker or forkserver outlives it (one
+    went on burning a core before), and what finished is on disk for a resume."""
+    monkeypatch.setenv("DEVIGRASP_FAKE_WORK", "2000")
+    out = tmp_path / "terminated"
+    argv = [sys.executable, "-m", "devigrasp.cli", "bench", "--policy", "raw,thm", "--level", "easy,hard",
+            "--episodes", "6", "--seeds", "0,1", "--episode-fn", "bench_fakes:slow_episode", "--workers", "2",
+            "--out", str(out), "--quiet"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)])}
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    path, deadline = out / "episodes.jsonl", time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if path.exists() and path.read_bytes().count(b"\n") >= 2:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None, f"the bench ended before it could be stopped: {proc.stderr.read().decode()}"
+        proc.send_signal(signal.SIGTERM)                 # the bench alone, not its group
+        assert proc.wait(20) == 130
+        err = proc.stderr.read().decode()
+        assert "interrupted" in err and "resume" in err, err
+        gone = False
+        for _ in range(100):                            # its session: the forkserver, the workers
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                gone = True
+                break
+            time.sleep(0.05)
+        assert gone, "a process of the bench outlived it"
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.stderr.close()
+    assert 2 <= len(read_records(out)) < 48
+
+
 # ---------------------------------------------------------------------------- faults
 
 

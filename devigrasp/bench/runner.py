@@ -18,8 +18,8 @@ same whichever backend ran them (wall times aside).
 
 An exception inside the episode function becomes an errored record (``error: true``,
 ``failure_reason: "error:<ExceptionType>"``, message and traceback under ``extra``) and the
-run goes on. On Ctrl-C the finished episodes are already on disk; rerunning the same
-command resumes.
+run goes on. On Ctrl-C or SIGTERM the finished episodes are already on disk and the workers
+stop; rerunning the same command resumes.
 
 Scripts that call ``run_bench`` with workers must guard their entry point with
 ``if __name__ == "__main__":`` (workers import the main module, as with ``spawn``).
@@ -517,6 +517,7 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
             records = _serial(todo, config.episode_fn)
         errors, wins = 0, sum(bool(r["success"]) for r in done)
         bar = _progress(len(todo), quiet)
+        previous = _sigterm_as_interrupt()
         try:
             for record in records:
                 store.append(record)
@@ -530,6 +531,8 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
                   "again to resume", file=sys.stderr)
             raise
         finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
             bar.close()
             records.close()  # stops the workers
     rows = summarize(done, {"policy": config.policies, "level": config.levels, "terrain": config.terrains})
@@ -539,6 +542,22 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
         write_report(out, quiet=True)
     return BenchOutcome(out, len(plan), len(plan) - len(todo), len(todo), errors, rows,
                         time.perf_counter() - t0)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM (``kill PID``, a scheduler's stop) ends a run as Ctrl-C does: the finished
+    episodes are on disk and the workers are stopped. Without it a terminated bench left its
+    forkserver and a worker running an episode nobody would record. Returns the previous
+    handler (None off the main thread, where signals cannot be handled)."""
+    import threading  # noqa: PLC0415
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
 def _progress(total: int, quiet: bool):
