@@ -237,35 +237,6 @@ def test_the_retreat_carries_on_without_the_target_and_align_then_waits(task):
     assert phases[-1] == Phase.WAIT and pol._resume == Phase.ALIGN
 
 
-def test_after_a_retreat_align_plans_at_once_on_the_estimates_seen_backing_off(task):
-    """The estimates of the retreat fill ALIGN's convergence window: with a steady target
-    (the oracle's) the re-plan comes on ALIGN's first step, not ``converge_window`` later;
-    a retreat that never saw the target leaves ALIGN to wait for the window as before."""
-    from devigrasp.grasps import grasps_for
-    from devigrasp.policies import ClassicalGraspPolicy, Phase
-
-    obs = task.reset(2)
-    pol = ClassicalGraspPolicy("oracle")
-    pol.reset(obs, grasps_for(task.object_spec), task.object_spec.size)
-    obs = _drive_to_pregrasp(task, pol, obs)
-    pol._stepped_in = True                     # no step-in toward the table in between
-    pol._fail_candidate(obs, "test")
-    phases = []
-    for _ in range(20):
-        obs = task.step(pol.act(obs)).observation
-        phases.append(pol.phase)
-        if pol.phase == Phase.PREGRASP:
-            break
-    assert phases[-1] == Phase.PREGRASP and "candidate" in pol.log[-1], (phases, pol.log[-3:])
-    assert phases.count(Phase.ALIGN) == 1, phases            # one step: the window was full
-    # no estimate seen backing off: ALIGN collects its window first
-    pol._fail_candidate(obs, "test")
-    assert pol._align_hist == []
-    pol.phase, pol._counter = Phase.ALIGN, 2
-    pol.act(obs)
-    assert pol.phase == Phase.ALIGN and len(pol._align_hist) == 1
-
-
 def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     """DAgger's hook for a pointer-head learner: the oracle switches its pre-grasp to the
     learner's candidate when that one is reachable, and refuses outside the pre-grasp, for

@@ -740,7 +740,6 @@ class ClassicalGraspPolicy:
         T[:3, 3] -= 0.08 * T[:3, 0]
         T[2, 3] += 0.05
         self._retreat_target = T
-        self._align_hist = []
         self.phase, self._counter = Phase.RETREAT, 0
         self.log.append(f"{obs.step}: {why}: retreat and re-plan")
 
@@ -1081,10 +1080,6 @@ class ClassicalGraspPolicy:
 
         if self.phase == Phase.RETREAT:
             self._counter += 1
-            if T_obj is not None:
-                # the estimate keeps coming while the hand backs off: ALIGN, next, judges its
-                # convergence on these steps instead of waiting ``converge_window`` more
-                self._align_hist.append(self.object_world[:3, 3].copy())
             back = self._retreat_target
             if self._reached(obs, back) or self._counter > 12:
                 self.phase, self._counter = Phase.ALIGN, 2
