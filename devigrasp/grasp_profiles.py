@@ -204,11 +204,14 @@ PROFILES: dict[str, GraspProfile] = {
         # soup/deep 8/8 at 3 mm and 5 mm (baseline 8 mm: 35/42 over all 7 bowls, 3 knocked).
     ),
     "mug": GraspProfile(
-        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, close_torque=3.5, name="mug",
+        pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, close_torque=3.0, name="mug",
         # classic/paper 6/8 at 3 mm, both failures unreachable from 0.42 m (baseline 24/36,
-        # all 12 failures unreachable). Task (oracle, flat, the 11 mugs of seeds 0-8): the
-        # 3-5 mm rim pinch rotated out of the jaws in the lift's swing at 2 N·m, 7/11; 3.5 N·m
-        # 11/11.
+        # all 12 failures unreachable). Task (flat, seeds 0-11): the 3-5 mm rim pinch rotated
+        # out of the jaws in the lift's swing at 2 N·m (oracle 7/11 mugs of seeds 0-8); at
+        # 3.5 N·m oracle 13/15 and thm 11/15, every failure a drop in the lift or hold, 3 of
+        # them held at 2 N·m. The 8 episodes one of 2 or 3.5 N·m dropped: 2.5 N·m 3/7, 3 N·m
+        # 8/8; over the 15 mugs of seeds 0-11 at 3 N·m: oracle 14/15, thm 13/15
+        # (docs/results/bench-2026-12-17-s10).
     ),
     "tool": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.006, name="tool",

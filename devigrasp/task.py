@@ -14,7 +14,7 @@ to [-1, 1] (``ACTION_SCALE`` maps it back):
 - ``g`` ≥ 0 opens the gripper, to a tip aperture of ``0.03 + 0.067·g`` m (30 mm at 0, 97 mm
   at 1: ``gripper_open_angle``), ``g`` < 0 closes it with the force bound 4 N·m·|g| (at least
   0.5 N·m: ``controllers.command.gripper_torque``; the classical policy squeezes 2 N·m, g = −½,
-  and a mug's rim 3.5 N·m).
+  and a mug's rim 3 N·m).
 - ``v`` ≤ 0.22 m/s forward and ``ω`` ≤ 0.6 rad/s yaw rate go to the gait.
 
 Success (DESIGN §4): the object is more than 0.35 m above its initial height, the

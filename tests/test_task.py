@@ -379,8 +379,8 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     q_full = math.asin(0.95 * width / 0.1)
     u = pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))
     assert pol.phase == Phase.LIFT and u[6] == -0.5             # 2 N·m of the 4 N·m bound
-    category, pol._category = pol._category, "mug"              # a mug's rim: 3.5 N·m
-    assert pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))[6] == -0.875
+    category, pol._category = pol._category, "mug"              # a mug's rim: 3 N·m
+    assert pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))[6] == -0.75
     pol._category = category
     # LIFT, jaws fully closed for drop_steps: dropped
     for _ in range(pol.cfg.drop_steps):

@@ -819,7 +819,7 @@ class ClassicalGraspPolicy:
 
     def _close_command(self) -> float:
         """g < 0 closes with the profile's force bound (``close_torque``: 2 N·m, a mug's rim
-        3.5 N·m; ``controllers.command.close_command`` maps it to g)."""
+        3 N·m; ``controllers.command.close_command`` maps it to g)."""
         from ..grasp_profiles import profile_for
 
         width = self._plan[3] if self._plan is not None else 0.05
