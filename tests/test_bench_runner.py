@@ -146,9 +146,10 @@ def test_torn_last_line_is_dropped_and_rerun(tmp_path):
     assert len(keys) == 48 == len(set(keys))
 
 
-def test_sigkill_mid_run_then_resume_loses_and_duplicates_nothing(tmp_path, monkeypatch):
-    monkeypatch.setenv("DEVIGRASP_FAKE_WORK", "400")  # ~0.05 s per episode, here and in the workers
-    out = tmp_path / "killed"
+def _bench_in_its_own_session(out, n_records: int):
+    """Start the CLI bench on the slow fake episodes (its own session: the bench, its
+    forkserver and workers share a process group) and return it, still running, once
+    ``n_records`` records are on disk."""
     argv = [sys.executable, "-m", "devigrasp.cli", "bench", "--policy", "raw,thm", "--level", "easy,hard",
             "--episodes", "6", "--seeds", "0,1", "--episode-fn", "bench_fakes:slow_episode", "--workers", "2",
             "--out", str(out), "--quiet"]
@@ -156,12 +157,23 @@ def test_sigkill_mid_run_then_resume_loses_and_duplicates_nothing(tmp_path, monk
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     path, deadline = out / "episodes.jsonl", time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and path.read_bytes().count(b"\n") >= n_records:
+            break
+        time.sleep(0.01)
+    if proc.poll() is not None:
+        err = proc.stderr.read().decode()
+        proc.stderr.close()
+        raise AssertionError(f"the bench ended before it could be stopped: {err}")
+    return proc
+
+
+def test_sigkill_mid_run_then_resume_loses_and_duplicates_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("DEVIGRASP_FAKE_WORK", "400")  # ~0.05 s per episode, here and in the workers
+    out = tmp_path / "killed"
+    proc = _bench_in_its_own_session(out, 5)
+    path = out / "episodes.jsonl"
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if path.exists() and path.read_bytes().count(b"\n") >= 5:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, f"the bench ended before it could be killed: {proc.stderr.read().decode()}"
         os.killpg(proc.pid, signal.SIGKILL)  # the bench, its forkserver and its workers
     finally:
         proc.wait(10)
@@ -181,19 +193,8 @@ def test_sigterm_stops_the_workers_and_keeps_the_finished_episodes(tmp_path, mon
     went on burning a core before), and what finished is on disk for a resume."""
     monkeypatch.setenv("DEVIGRASP_FAKE_WORK", "2000")
     out = tmp_path / "terminated"
-    argv = [sys.executable, "-m", "devigrasp.cli", "bench", "--policy", "raw,thm", "--level", "easy,hard",
-            "--episodes", "6", "--seeds", "0,1", "--episode-fn", "bench_fakes:slow_episode", "--workers", "2",
-            "--out", str(out), "--quiet"]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), str(ROOT)])}
-    proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    path, deadline = out / "episodes.jsonl", time.monotonic() + 60
+    proc = _bench_in_its_own_session(out, 2)
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if path.exists() and path.read_bytes().count(b"\n") >= 2:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, f"the bench ended before it could be stopped: {proc.stderr.read().decode()}"
         proc.send_signal(signal.SIGTERM)                 # the bench alone, not its group
         assert proc.wait(20) == 130
         err = proc.stderr.read().decode()

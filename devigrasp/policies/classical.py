@@ -819,11 +819,8 @@ class ClassicalGraspPolicy:
 
     def _close_command(self) -> float:
         """g < 0 closes with the profile's force bound (``close_torque``: 2 N·m, a mug's rim
-        3 N·m; ``controllers.command.close_command`` maps it to g)."""
-        from ..grasp_profiles import profile_for
-
-        width = self._plan[3] if self._plan is not None else 0.05
-        return close_command(profile_for(self._category, width).close_torque)
+        3 N·m; ``controllers.command.close_command`` maps it to g). Only called with a plan."""
+        return close_command(self._profile(self._plan[3]).close_torque)
 
     @property
     def hand_target(self) -> np.ndarray | None:
