@@ -119,7 +119,8 @@ class CommandAccumulator:
         self.ee_pos = np.clip(self.ee_pos + np.clip(u[:3], -DP_MAX, DP_MAX), GOAL_LOW, GOAL_HIGH)
         self.ee_rpy = self.ee_rpy + np.clip(u[3:6], -DRPY_MAX, DRPY_MAX)
         return Command(ee_pos=self.ee_pos.copy(), ee_rpy=self.ee_rpy.copy(), gripper_closed=bool(u[6] < 0),
-                       gripper_torque=gripper_torque(float(u[6])), v=float(np.clip(u[7], -V_MAX, V_MAX)), omega=float(np.clip(u[8], -OMEGA_MAX, OMEGA_MAX)))
+                       gripper_torque=gripper_torque(float(u[6])), v=float(np.clip(u[7], -V_MAX, V_MAX)),
+                       omega=float(np.clip(u[8], -OMEGA_MAX, OMEGA_MAX)))
 
     def step_normalized(self, a) -> Command:
         return self.step(np.clip(np.asarray(a, float).reshape(9), -1.0, 1.0) * U_SCALE)

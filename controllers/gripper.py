@@ -26,8 +26,8 @@ class GripperConfig:
     open_angle: float = -0.7
     """[rad] target when open (≈ 64 mm tip aperture); must be in [-1.2, 0]"""
     close_torque: float = 2.0
-    """[N·m] force bound when closing and the command names none. 4 N·m (ROBOT-NOTES: 1.5 dropped a box from a stiff,
-    position-controlled arm) squeezed balls out of the jaws on the legged robot: the jaws
+    """[N·m] force bound when closing and the command names none. 4 N·m (ROBOT-NOTES: 1.5
+    dropped a box from a stiff, position-controlled arm) squeezed balls out of the jaws on the legged robot: the jaws
     close in a V that pushes a round object toward the tips and the hand up, and the
     whole-body controller's compliant arm gave way 5 cm, so the contacts slid over the ball
     (oracle, flat, the 30 benchmark episodes of seeds 0-2: 22/30 at 4 N·m, 25/30 at 2, 2.5
