@@ -272,6 +272,7 @@ class Worker:
                 if pointer_labels:
                     f.update(self._pointer_label(obs, f, expert.grasp_aim, getattr(expert, "grasp_targets", None)))
                     f["ptr_free"] = self._free_label(obs, expert.hand_target)
+                    f.update(self._lift_label(obs, getattr(expert, "lift_aim", None)))
                 a = label if mine is None or rng.random() < beta else mine
                 n_expert += int(a is label)
                 steps.append(f)
@@ -307,6 +308,20 @@ class Worker:
                             pair[3 * i:3 * i + 3], valid[i] = o_i, 1.0
         return {"ptr_index": np.int64(index), "ptr_offset": offset, "ptr_stage": np.float32(stage),
                 "ptr_pair": pair, "ptr_pair_valid": valid}
+
+    @staticmethod
+    def _lift_label(obs, aim) -> dict:
+        """``lift_anchor`` (9), ``lift_target`` (9), ``lift_valid`` of one step from the expert's
+        ``lift_aim`` (``learning.dagger.LIFT_KEYS``; zeros outside its lift)."""
+        from learning.features import anchor_row, lift_label
+
+        if aim is None:
+            return {"lift_anchor": np.zeros(9, np.float32), "lift_target": np.zeros(9, np.float32),
+                    "lift_valid": np.float32(0.0)}
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        anchor, target = T_ab_inv @ aim[0], T_ab_inv @ aim[1]
+        return {"lift_anchor": anchor_row(anchor), "lift_target": lift_label(anchor, target),
+                "lift_valid": np.float32(1.0)}
 
     @staticmethod
     def _free_label(obs, T_world_target) -> np.ndarray:

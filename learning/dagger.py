@@ -146,6 +146,26 @@ stage's: a policy that switches stage by its own rule (``TeacherPolicy.stage_rul
 before the expert does reads a grasp offset it was trained on."""
 
 
+LIFT_KEYS = ("lift_anchor", "lift_target", "lift_valid")
+"""Per-step lift labels (a teacher with ``lift_head``): the anchor the lift head reads (9, the
+expert's grasp pose in the arm-base frame, ``learning.features.anchor_row``), the waypoint the
+expert moved the hand toward in the anchor's frame (9, ``learning.features.lift_label``), and
+whether the step was in the expert's lift (1) or not (0: both zeros)."""
+
+
+def lift_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[torch.Tensor, dict]:
+    """MSE of a lift head's target on the expert's lift waypoints, over the steps of the
+    expert's lift (``lift_valid``): position in ``offset_scale`` units, 10 × the rotation
+    columns' (as the free-target head's). Zero when the batch holds no lift step."""
+    valid = batch["lift_valid"] > 0.5
+    if not valid.any():
+        return out["lift_p"].sum() * 0.0, {}
+    t = batch["lift_target"][valid]
+    lp = (((out["lift_p"][valid] - t[:, 0:3]) / offset_scale) ** 2).sum(-1).mean()
+    lr = 10.0 * ((out["lift_r6"][valid] - t[:, 3:9]) ** 2).sum(-1).mean()
+    return lp + lr, {"lift_position": lp.item(), "lift_rotation": lr.item()}
+
+
 def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[torch.Tensor, dict]:
     """Loss of a pointer head's output ``out`` (``TeacherNet.pointer``) on the expert's labels:
     cross-entropy of the attention logits on the expert's candidate, BCE of the stage, MSE in
@@ -182,6 +202,10 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
         fr = 10.0 * ((out["free_r6"] - free[:, 3:9]) ** 2).sum(-1).mean()
         loss = loss + fp + fr
         parts.update(free_position=fp.item(), free_rotation=fr.item())
+    if "lift_p" in out:
+        lift, lift_parts = lift_loss(out, batch, offset_scale)
+        loss = loss + lift
+        parts.update(lift_parts)
     return loss, parts
 
 
@@ -209,9 +233,14 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
     missing = [k for k in keys if data.episodes and k not in data.episodes[0]]
     if pointer and data.episodes and all(k in e for e in data.episodes for k in POINTER_PAIR_KEYS):
         keys = keys + POINTER_PAIR_KEYS
+    lift = pointer and getattr(net, "lift_head", None) is not None
+    if lift:
+        keys = keys + LIFT_KEYS
+        missing += [k for k in LIFT_KEYS if data.episodes and k not in data.episodes[0]]
     if missing:
         raise ValueError(f"the episodes lack {missing}: a pointer head needs episodes labelled by "
-                         f"the classical expert with its candidate (devigrasp.train)")
+                         f"the classical expert with its candidate (devigrasp.train)"
+                         + (", a lift head its lift waypoints" if lift else ""))
     flat = data.flat(keys)
     if pointer:
         flat["ptr_prev"] = np.concatenate([previous_pointer(e) for e in data.episodes])
@@ -227,7 +256,8 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
             obs = {k: batch[k] for k in TEACHER_KEYS}
             if pointer:
                 # the offsets of the expert's candidate, after the previous gate and stage
-                out = net.pointer(obs, index=batch["ptr_index"], prev=batch["ptr_prev"])
+                out = net.pointer(obs, index=batch["ptr_index"], prev=batch["ptr_prev"],
+                                  anchor=batch["lift_anchor"] if lift else None)
                 u = out["u"]
             else:
                 u, _ = net(obs)

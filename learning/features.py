@@ -73,6 +73,15 @@ def _rpy(R: np.ndarray) -> np.ndarray:
     return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
 
 
+def rpy_matrix(rpy) -> np.ndarray:
+    """Rotation matrix of ZYX roll, pitch, yaw (the inverse of ``_rpy``)."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
 def _closest_rpy(rpy: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Of the two RPY triples of one rotation, the one nearest ``ref``."""
     r, p, y = rpy
@@ -146,6 +155,30 @@ def pointer_command(g: np.ndarray, offset: np.ndarray, xi: np.ndarray, slow: boo
     in its rotation (``target_command``; ``slow`` caps the step at ``grasp_speed``)."""
     R, p = candidate_frame(g)
     return target_command(p + R @ np.asarray(offset, float), R, xi, grasp_speed if slow else None)
+
+
+def anchor_row(T_anchor: np.ndarray) -> np.ndarray:
+    """(9,) a lift anchor (4, 4, arm-base frame: the hand's pose at the close) as the lift
+    head reads it: position, first and third rotation columns (``candidate_frame`` rebuilds
+    the rotation from them, as from a candidate row)."""
+    T = np.asarray(T_anchor, float)
+    return np.concatenate([T[:3, 3], T[:3, 0], T[:3, 2]]).astype(np.float32)
+
+
+def lift_label(T_anchor: np.ndarray, T_target: np.ndarray) -> np.ndarray:
+    """(9,) a lift target (4, 4, arm-base frame) in the anchor's frame: position [m], first two
+    rotation columns (what the lift head predicts)."""
+    R, p = candidate_frame(anchor_row(T_anchor))
+    T = np.asarray(T_target, float)
+    R_rel = R.T @ T[:3, :3]
+    return np.concatenate([R.T @ (T[:3, 3] - p), R_rel[:, 0], R_rel[:, 1]]).astype(np.float32)
+
+
+def lift_command(anchor: np.ndarray, lift_p: np.ndarray, lift_r6: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """Normalized Δp, ΔRPY (6,) toward the lift head's target (``lift_p``, ``lift_r6`` in the
+    frame of ``anchor``, an ``anchor_row``), as ``target_command``."""
+    R, p = candidate_frame(anchor)
+    return target_command(p + R @ np.asarray(lift_p, float), R @ rotation_from_6d(lift_r6), xi)
 
 
 def robot_state(obs) -> np.ndarray:

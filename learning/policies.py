@@ -22,8 +22,11 @@ from . import checkpoint as ckpt
 from .features import (
     StudentFeaturizer,
     TeacherFeaturizer,
+    anchor_row,
     candidate_frame,
+    lift_command,
     pointer_command,
+    rpy_matrix,
     rotation_angle,
     rotation_from_6d,
     target_command,
@@ -100,6 +103,7 @@ class TeacherPolicy:
         self._last_stage = False
         self._closed = 0
         self._hand_hist: list = []
+        self._anchor = None
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
@@ -108,6 +112,7 @@ class TeacherPolicy:
         self._last_stage = False
         self._closed = 0
         self._hand_hist = []
+        self._anchor = None
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
@@ -155,10 +160,29 @@ class TeacherPolicy:
             u[:6] = target_command(out["free_p"][0].numpy(), R, f["xi"])
         if self._closed:
             u[6] = self.close_command
+        if pointer is None and self.net.lift_head is not None \
+                and (self._closed or getattr(obs, "gripper_holding", False)):
+            u[:6] = self._lift(obs, f, batch, prev)
+        elif pointer is not None:
+            self._anchor = None
         if pointer != self.last_pointer:
             self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
         self.last_pointer, self._last_stage = pointer, grasp
         return u
+
+    def _lift(self, obs, f: dict, batch: dict, prev) -> np.ndarray:
+        """The lift head's command (``TeacherConfig.lift_head``): toward its target in the
+        frame of the anchor, the goal's world pose at the lift's first step."""
+        T_ab = np.asarray(obs.arm_base_world, float)
+        if self._anchor is None:
+            goal = np.asarray(obs.ee_goal, float)
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = rpy_matrix(goal[3:6]), goal[:3]
+            self._anchor = T_ab @ T
+            self.log.append(f"{obs.step}: lift")
+        a = anchor_row(np.linalg.inv(T_ab) @ self._anchor)
+        out = self.net.pointer(batch, prev=prev, anchor=torch.from_numpy(a).unsqueeze(0))
+        return lift_command(a, out["lift_p"][0].numpy(), out["lift_r6"][0].numpy(), f["xi"])
 
     def _close(self, obs, f: dict, out: dict, pointer, grasp) -> tuple:
         """``close_rule="arrive"``: latch the jaws shut at the pointed grasp; hold the grasp
@@ -174,6 +198,7 @@ class TeacherPolicy:
         holding = bool(getattr(obs, "gripper_holding", False))
         if self._closed > self.close_steps + 1 and not holding and abs(float(obs.gripper_q)) < 0.02:
             self._closed = 0
+            self._anchor = None
             self.log.append(f"{obs.step}: closed on nothing: open")
             return pointer, grasp
         if self._closed <= self.close_steps + 1 and not holding and self.last_pointer is not None:

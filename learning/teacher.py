@@ -59,6 +59,24 @@ the grasps it reached (``docs/results/bench-2026-12-14-s6/``). The same checkpoi
 ``close_rule="arrive"`` 23.3 %; retrained with the rule in its DAgger rollouts (3 iterations,
 the shipped ``assets/models/teacher_pointer.pt``) 50.0 % (``docs/results/bench-2026-12-17-s7/``).
 
+``lift_head=True`` (with the pointer head): in the lift, once the jaws are latched shut
+(``close_rule="arrive"``) or hold the object with the gate shut, the hand's command moves toward
+a pose predicted in the frame of the *anchor*, the goal's pose at the lift's first step (fixed
+in the world)::
+
+    [p, r₆] = π_L([φ_o(f_o), s, e, ξ, z_g, a, h_a])      target = a · [R(r₆), p]
+
+with ``a`` the anchor in the arm-base frame (``learning.features.anchor_row``) and ``h_a`` the
+hand in its frame (``hand_in_candidate``), trained with MSE on the classical expert's lift
+waypoints in the frame of its grasp pose (``learning.dagger.lift_loss``; the expert lifts
+straight up 3 cm, then along a joint-space line to a tilted, drawn-in pose that its IK
+reaches). Why: the direct head's lift integrated roll and yaw increments at the hand's
+near-top-down pitch, where the two turn about nearly the same axis, and spun the hand until
+the whole-body QP failed. With the shipped pointer teacher, 6 of its 15 failures on the issue's
+30 episodes (this machine, 2026-12-17) were such faults once the gate had shut, and letting the
+classical expert take over each lift (everything else the teacher's) made 73.3 % of the 30
+out of 50.0 %.
+
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two
 rotation columns, Gram–Schmidt), trained with MSE on the expert's target pose of every step
@@ -121,6 +139,12 @@ class TeacherConfig:
     ``target_head`` predicts (position, two rotation columns, arm-base frame) instead of the
     direct head's increments (module docstring)."""
 
+    lift_head: bool = False
+    """Pointer head only: in the lift (the jaws latched shut by ``close_rule="arrive"``, or
+    holding the object with the gate shut) the hand moves toward a pose the ``lift_head``
+    predicts in the frame of the hand's pose at the close (the *anchor*), instead of the direct
+    head's increments (module docstring)."""
+
     def __post_init__(self):
         if self.pooling not in ("attention", "mean"):
             raise ValueError(f"unknown pooling {self.pooling!r}; valid: attention, mean")
@@ -132,6 +156,8 @@ class TeacherConfig:
             raise ValueError(f"unknown close_rule {self.close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
         if self.free_target and self.head != "pointer":
             raise ValueError("free_target needs head='pointer'")
+        if self.lift_head and self.head != "pointer":
+            raise ValueError("lift_head needs head='pointer'")
         if self.head == "pointer" and self.pooling != "attention":
             raise ValueError("head='pointer' points with the grasp attention: it needs pooling='attention'")
         if min(self.d, self.d_g, self.d_o) < 1 or not self.hidden:
@@ -164,11 +190,15 @@ def mlp(sizes, act=nn.ELU, out_act=None) -> nn.Sequential:
 N_HAND = 12
 """Features of the hand in the pointed candidate's frame (``hand_in_candidate``)."""
 
+N_ANCHOR = 9
+"""The lift's anchor: the hand's pose at the close (position, first and third rotation
+columns, arm-base frame; ``learning.features.anchor_row``)."""
+
 
 def hand_in_candidate(g: torch.Tensor, e: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
     """(B, 12): the measured EE position, the accumulated goal position and the EE's first two
-    rotation columns, in the frame of candidate rows ``g`` (B, 14) (x approach, z closing,
-    ``learning.features.candidate_frame``). Whether the hand stands at the pre-grasp is then a
+    rotation columns, in the frame of candidate rows ``g`` (B, ≥ 9) (x approach, z closing,
+    ``learning.features.candidate_frame``; a lift anchor's row the same way). Whether the hand stands at the pre-grasp is then a
     near-linear function of these, not a product of the candidate's axes with positions."""
     x, z = g[:, 3:6], g[:, 6:9]
     R = torch.stack([x, torch.cross(z, x, dim=-1), z], dim=-1)          # (B, 3, 3) columns
@@ -235,6 +265,7 @@ class TeacherNet(nn.Module):
         self.pointer_head = (mlp([d_state + c.d_g + N_G + N_HAND + 2, *c.hidden, 11])
                              if c.head == "pointer" else None)
         self.target_head = mlp([d_state + c.d_g, *c.hidden, 9]) if c.free_target else None
+        self.lift_head = mlp([d_state + c.d_g + N_ANCHOR + N_HAND, *c.hidden, 9]) if c.lift_head else None
         self.critic_attention = GraspAttention(d_state, N_G, c.d, c.d_g, c.pooling)
         self.critic = mlp([d_state + c.d_g, *c.hidden, 1])
         self.log_std = nn.Parameter(torch.full((9,), float(c.init_log_std)))
@@ -249,9 +280,10 @@ class TeacherNet(nn.Module):
         return self.head(torch.cat([x, z_g], dim=-1)), alpha
 
     POINTER_OFFSET_SCALE = 0.1
-    """[m] the pointer head's offset outputs ``o`` are ``0.1·o`` m."""
+    """[m] the pointer head's offset outputs ``o`` are ``0.1·o`` m (the lift head's too)."""
 
-    def pointer(self, obs: dict, index: torch.Tensor | None = None, prev: torch.Tensor | None = None) -> dict:
+    def pointer(self, obs: dict, index: torch.Tensor | None = None, prev: torch.Tensor | None = None,
+                anchor: torch.Tensor | None = None) -> dict:
         """The pointer head (``head="pointer"`` only): ``{"u" (B, 9), "alpha" (B, N), "logits"
         (B, N) attention logits (−inf on invalid candidates), "index" (B,) the candidate the
         offsets refer to, "offset_pre", "offset_grasp" (B, 3) [m], "gate" (B,), "stage" (B,),
@@ -259,7 +291,10 @@ class TeacherNet(nn.Module):
         logits); with ``free_target`` also ``"free_p" (B, 3)`` [m] and ``"free_r6" (B, 6)``.
         ``index`` (B,) names the candidate (training: the expert's; −1 entries and None:
         argmax α); ``prev`` (B, 2) is the previous step's (gate open, grasp stage) as 0/1 (None:
-        zeros, as at an episode's start)."""
+        zeros, as at an episode's start). With a lift head and ``anchor`` (B, 9) (the hand's
+        pose at the close in the arm-base frame: position, first and third rotation columns,
+        ``learning.features.anchor_row``) also ``"lift_p" (B, 3)`` [m] and ``"lift_r6" (B, 6)``:
+        the lift's target in the anchor's frame (position, first two rotation columns)."""
         if self.pointer_head is None:
             raise ValueError("this teacher has no pointer head (config head='direct')")
         x = self._state(obs)
@@ -278,6 +313,10 @@ class TeacherNet(nn.Module):
         if self.target_head is not None:
             t = self.target_head(h)
             out = {"free_p": t[:, 0:3], "free_r6": t[:, 3:9]}
+        if self.lift_head is not None and anchor is not None:
+            a = anchor.to(G.dtype)
+            t = self.lift_head(torch.cat([h, a, hand_in_candidate(a, obs["e"], obs["xi"])], dim=-1))
+            out.update(lift_p=t[:, 0:3] * self.POINTER_OFFSET_SCALE, lift_r6=t[:, 3:9])
         return {**out, "u": self.head(h), "alpha": alpha, "logits": logits, "index": k,
                 "offset_pre": o[:, 0:3] * self.POINTER_OFFSET_SCALE,
                 "offset_grasp": o[:, 3:6] * self.POINTER_OFFSET_SCALE, "gate": o[:, 6], "stage": o[:, 7],

@@ -99,3 +99,31 @@ def test_dagger_rollout_records_the_learners_own_pointer_memory():
     assert np.allclose(own, alone["ptr_offset"][pointed], atol=1e-6)
     assert np.all(alone["ptr_pair"][pointed, 0] < -0.05), "the pre-grasp stands back along the approach"
     assert np.array_equal(previous_pointer(alone)[1:, 1], on[:-1] * alone["ptr_stage"][:-1])
+
+
+def test_dagger_lift_labels_are_the_experts_waypoint_in_its_grasps_frame():
+    """``lift_anchor`` is the expert's grasp pose and ``lift_target`` its lift waypoint in that
+    pose's frame, both seen from the current arm base; zeros (and ``lift_valid`` 0) outside
+    the expert's lift."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from devigrasp.train import Worker
+    from learning.features import anchor_row, candidate_frame, rotation_from_6d
+
+    T_ab = np.eye(4)
+    T_ab[:3, 3] = [1.0, 2.0, 0.5]
+    grasp = np.eye(4)
+    grasp[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]                 # approach down
+    grasp[:3, 3] = [1.5, 2.0, 0.5]
+    up = grasp.copy()
+    up[2, 3] += 0.03
+    lab = Worker._lift_label(SimpleNamespace(arm_base_world=T_ab), (grasp, up))
+    assert lab["lift_valid"] == 1.0
+    assert np.allclose(lab["lift_anchor"], anchor_row(np.linalg.inv(T_ab) @ grasp))
+    assert np.allclose(lab["lift_target"][:3], [-0.03, 0.0, 0.0], atol=1e-7), "3 cm back along the approach"
+    R, p = candidate_frame(lab["lift_anchor"])
+    assert np.allclose(R @ rotation_from_6d(lab["lift_target"][3:]), grasp[:3, :3], atol=1e-6)
+    none = Worker._lift_label(SimpleNamespace(arm_base_world=T_ab), None)
+    assert none["lift_valid"] == 0.0 and not none["lift_anchor"].any() and not none["lift_target"].any()

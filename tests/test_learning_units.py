@@ -807,3 +807,93 @@ def test_pointer_rpy_delta_is_the_classical_policys():
             r[1] = math.pi / 2 - rng.uniform(0.0, 1e-3)
         R, goal = rpy_to_matrix(*r), rng.uniform(-3.0, 3.0, 3)
         assert np.allclose(rpy_delta(goal, R), _rpy_delta(goal, R), atol=1e-12)
+
+
+def _pose(rpy, p):
+    from learning.features import rpy_matrix
+
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rpy_matrix(rpy), p
+    return T
+
+
+def test_lift_label_and_command_round_trip_in_the_anchors_frame():
+    """A lift waypoint written in the anchor's frame (``lift_label``) and read back by
+    ``lift_command`` moves the goal to it; an anchor row rebuilds the anchor's rotation."""
+    from learning.features import _rpy, anchor_row, candidate_frame, lift_command, lift_label, target_command
+
+    assert np.allclose(_rpy(_pose((0.3, -1.2, 2.0), (0, 0, 0))[:3, :3]), [0.3, -1.2, 2.0])
+    anchor = _pose((0.1, 1.5, 0.2), (0.5, 0.0, 0.02))                 # near top-down, at the grasp
+    target = _pose((0.1, 1.0, 0.2), (0.4, 0.01, 0.40))                # up and tilted
+    a, label = anchor_row(anchor), lift_label(anchor, target)
+    R, p = candidate_frame(a)
+    assert np.allclose(R, anchor[:3, :3]) and np.allclose(p, anchor[:3, 3])
+    assert np.allclose(p + R @ label[:3], target[:3, 3])
+    # the hand's goal at the anchor: the command is the one toward the waypoint itself
+    xi = np.concatenate([anchor[:3, 3], np.sin(_rpy(anchor[:3, :3])), np.cos(_rpy(anchor[:3, :3])), [0.5, 0.1]])
+    assert np.allclose(lift_command(a, label[:3], label[3:], xi), target_command(target[:3, 3], target[:3, :3], xi),
+                       atol=1e-6)
+    # the goal on the waypoint: no motion
+    xi_t = np.concatenate([target[:3, 3], np.sin(_rpy(target[:3, :3])), np.cos(_rpy(target[:3, :3])), [0.5, 0.1]])
+    assert np.allclose(lift_command(a, label[:3], label[3:], xi_t), 0.0, atol=1e-5)  # float32 labels
+
+
+def test_lift_loss_scores_only_the_experts_lift_steps():
+    from learning.dagger import lift_loss, pointer_loss
+
+    out = {"lift_p": torch.tensor([[0.01, 0.0, 0.0], [5.0, 5.0, 5.0]]),
+           "lift_r6": torch.tensor([[1.0, 0, 0, 0, 1.0, 0], [9.0] * 6])}
+    target = torch.tensor([[0.0, 0, 0, 1.0, 0, 0, 0, 0.9, 0], [0.0] * 9])
+    batch = {"lift_target": target, "lift_valid": torch.tensor([1.0, 0.0])}
+    loss, parts = lift_loss(out, batch)
+    # row 0: 1 cm off → 1; rotation columns 0.1 off in one entry → 10 · 0.01 = 0.1; row 1 unscored
+    assert math.isclose(parts["lift_position"], 1.0, rel_tol=1e-5)
+    assert math.isclose(parts["lift_rotation"], 0.1, rel_tol=1e-5)
+    assert math.isclose(loss.item(), 1.1, rel_tol=1e-5)
+    batch["lift_valid"] = torch.zeros(2)
+    zero, parts = lift_loss(out, batch)
+    assert zero.item() == 0.0 and parts == {}
+    # pointer_loss adds it when the head's output holds a lift target
+    out.update(logits=torch.zeros(2, 3), gate=torch.zeros(2), stage=torch.zeros(2), rest=torch.zeros(2, 3),
+               offset_pre=torch.zeros(2, 3), offset_grasp=torch.zeros(2, 3))
+    batch.update(ptr_index=torch.tensor([-1.0, -1.0]), ptr_offset=torch.zeros(2, 3), ptr_stage=torch.zeros(2),
+                 label=torch.zeros(2, 9), lift_valid=torch.tensor([1.0, 0.0]))
+    total, parts = pointer_loss(out, batch)
+    assert math.isclose(total.item(), math.log(2) + 1.1, rel_tol=1e-5) and "lift_position" in parts
+
+
+def test_lift_head_drives_the_lift_from_the_goal_at_the_close():
+    """With ``lift_head`` the lift (the jaws latched shut, the gate shut) moves toward the
+    head's target in the frame of the goal's pose at the lift's first step, which stays fixed
+    in the world while the lift goes on; an empty close drops the anchor."""
+    from learning.features import anchor_row, lift_command
+    from learning.policies import as_batch
+
+    with pytest.raises(ValueError, match="lift_head needs"):
+        TeacherConfig(lift_head=True)
+    pol, obs = _pointer_policy_at_grasp("arrive")
+    old = pol.net
+    torch.manual_seed(1)
+    net = TeacherNet(TeacherConfig(head="pointer", lift_head=True, hidden=(16,), d=8, d_g=8, d_o=4))
+    net.load_state_dict({**net.state_dict(), **{k: v for k, v in old.state_dict().items()}})
+    pol.net = net.eval()
+    with torch.no_grad():
+        for _ in range(5):                                        # close, hold the grasp
+            u = pol.act(obs)
+        assert pol.last_pointer == 0 and pol._anchor is None
+        u = pol.act(obs)                                          # the lift
+        assert pol.last_pointer is None and u[6] == -0.5 and pol.log[-2:] == ["0: lift", "0: free command"]
+        anchor = anchor_row(_pose(obs.ee_goal[3:], obs.ee_goal[:3]))
+        out = net.pointer(as_batch(pol.featurizer(obs)), prev=torch.tensor([[0.0, 0.0]]),
+                          anchor=torch.from_numpy(anchor)[None])
+        f = pol.featurizer(obs)
+        expect = lift_command(anchor, out["lift_p"][0].numpy(), out["lift_r6"][0].numpy(), f["xi"])
+        assert np.allclose(u[:6], expect, atol=1e-6)
+        # the goal moved up 5 cm: the anchor stays where the lift began
+        obs.ee_goal = obs.ee_goal + np.array([0, 0, 0.05, 0, 0, 0])
+        pol.act(obs)
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        assert np.allclose((T_ab_inv @ pol._anchor)[:3, 3], anchor[:3], atol=1e-9)
+        obs.gripper_q = 0.0                                       # closed on nothing: open again
+        pol.act(obs)
+    assert pol._closed == 0 and pol._anchor is None

@@ -315,12 +315,14 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     hand = obs.arm_base_world @ obs.ee_pose_arm_base
     far = replace(obs, gripper_holding=True)                      # holding, but not the object
     pol.act(far)
-    assert pol.phase in (Phase.PREGRASP, Phase.GRASP)
+    assert pol.phase in (Phase.PREGRASP, Phase.GRASP) and pol.lift_aim is None
     T_obj = np.eye(4)
     T_obj[:3, 3] = hand[:3, 3] - [0.0, 0.0, 0.5 * task.object_spec.size[2]]  # the hand in its middle
     held = replace(obs, gripper_holding=True, object_pose_world=T_obj)
     u = pol.act(held)
     assert pol.phase == Phase.LIFT and "in the jaws in" in pol.log[-1]
+    anchor, target = pol.lift_aim                                 # a lift head's labels
+    assert anchor is pol._plan[1] and target is pol.hand_target is pol._lift_path[0]
     assert u[6] == -0.5, "the jaws stay closed, squeezing 2 N·m"
     first = pol._lift_path[0]
     assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"

@@ -843,6 +843,16 @@ class ClassicalGraspPolicy:
         return None
 
     @property
+    def lift_aim(self) -> tuple | None:
+        """``(T_world_anchor, T_world_target)`` (4×4 each) when the last ``act`` moved the hand
+        along the lift (LIFT and HOLD): the grasp pose the lift started from and the waypoint
+        it moved the goal toward, else None. The labels of a learner's lift head
+        (``learning.teacher``, ``lift_head``)."""
+        if self.phase not in (Phase.LIFT, Phase.HOLD) or self._aim is None or self._plan is None:
+            return None
+        return self._plan[1], self._aim
+
+    @property
     def grasp_targets(self) -> tuple | None:
         """``(candidate index, T_world_pregrasp, T_world_grasp)`` (4×4 each) of the plan
         whenever ``grasp_aim`` is not None: both stages' targets at every such step, so that a
