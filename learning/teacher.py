@@ -75,7 +75,10 @@ near-top-down pitch, where the two turn about nearly the same axis, and spun the
 the whole-body QP failed. With the shipped pointer teacher, 6 of its 15 failures on the issue's
 30 episodes (this machine, 2026-12-17) were such faults once the gate had shut, and letting the
 classical expert take over each lift (everything else the teacher's) made 73.3 % of the 30
-out of 50.0 %.
+out of 50.0 %. Trained at the same budget (``configs/learning/teacher_cpu_pointer_lift.json``,
+3 DAgger iterations) the lift-head teacher made 51.1 % of seeds 0–8 (90 episodes) against
+36.7 % without it, with tilts and drops 17 → 4; 6 iterations made 40.0 % of seeds 0–2
+(``docs/results/bench-2026-12-17-s11/``).
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two

@@ -420,7 +420,8 @@ def test_importing_learning_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.parametrize("name,kind", [("teacher", "teacher"), ("student", "student"), ("teacher_pointer", "teacher")])
+@pytest.mark.parametrize("name,kind", [("teacher", "teacher"), ("student", "student"), ("teacher_pointer", "teacher"),
+                                       ("teacher_pointer_lift", "teacher")])
 def test_shipped_checkpoints_load_and_act(name, kind):
     """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
     its JSON names the command that made it, and it returns a bounded 9-D action."""
@@ -434,6 +435,8 @@ def test_shipped_checkpoints_load_and_act(name, kind):
     assert doc["kind"] == kind and doc["meta"]["command"].startswith(f"devigrasp train {kind} ")
     if name == "teacher_pointer":
         assert doc["config"]["head"] == "pointer" and "teacher_cpu_pointer.json" in doc["meta"]["command"]
+    if name == "teacher_pointer_lift":
+        assert doc["config"]["lift_head"] and "teacher_cpu_pointer_lift.json" in doc["meta"]["command"]
     P = np.eye(4)
     grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
     pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))
@@ -792,11 +795,12 @@ def as_batch_(f):
 def test_pointer_rpy_delta_is_the_classical_policys():
     """``learning`` may not import the simulator side, so ``learning.features.rpy_delta`` and
     ``COMMAND_SCALE`` are its own copies of the classical policy's ``_rpy_delta`` and the task's
-    ``ACTION_SCALE``: they must agree (the rotations at gimbal lock included)."""
+    ``ACTION_SCALE``, and ``rpy_matrix`` of ``controllers.model.rpy_to_matrix``: they must agree
+    (the rotations at gimbal lock included)."""
     from controllers.model import rpy_to_matrix
     from devigrasp.policies.classical import _rpy_delta
     from devigrasp.task import ACTION_SCALE
-    from learning.features import COMMAND_SCALE, rpy_delta
+    from learning.features import COMMAND_SCALE, rpy_delta, rpy_matrix
 
     assert np.array_equal(COMMAND_SCALE, ACTION_SCALE)
 
@@ -807,6 +811,7 @@ def test_pointer_rpy_delta_is_the_classical_policys():
             r[1] = math.pi / 2 - rng.uniform(0.0, 1e-3)
         R, goal = rpy_to_matrix(*r), rng.uniform(-3.0, 3.0, 3)
         assert np.allclose(rpy_delta(goal, R), _rpy_delta(goal, R), atol=1e-12)
+        assert np.allclose(rpy_matrix(r), R, atol=1e-12)          # the lift's anchor from a goal
 
 
 def _pose(rpy, p):
