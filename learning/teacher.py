@@ -76,8 +76,8 @@ the whole-body QP failed. With the shipped pointer teacher, 6 of its 15 failures
 30 episodes (this machine, 2026-12-17) were such faults once the gate had shut, and letting the
 classical expert take over each lift (everything else the teacher's) made 73.3 % of the 30
 out of 50.0 %. Trained at the same budget (``configs/learning/teacher_cpu_pointer_lift.json``,
-3 DAgger iterations) the lift-head teacher made 51.1 % of seeds 0–8 (90 episodes) against
-36.7 % without it, with tilts and drops 17 → 4; 6 iterations made 40.0 % of seeds 0–2
+3 DAgger iterations) the lift-head teacher made 51.7 % of seeds 0–11 (120 episodes) against
+31.7 % without it, with tilts and drops 23 → 5; 6 iterations made 40.0 % of seeds 0–2
 (``docs/results/bench-2026-12-17-s11/``).
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
