@@ -146,6 +146,14 @@ stage's: a policy that switches stage by its own rule (``TeacherPolicy.stage_rul
 before the expert does reads a grasp offset it was trained on."""
 
 
+def _pose_mse(p: torch.Tensor, r6: torch.Tensor, target: torch.Tensor, offset_scale: float) -> tuple:
+    """``(position, rotation)`` MSE of predicted poses (position (N, 3), two rotation columns
+    (N, 6)) on ``target`` (N, 9): the position in ``offset_scale`` units, 10 × the columns'."""
+    position = (((p - target[:, 0:3]) / offset_scale) ** 2).sum(-1).mean()
+    rotation = 10.0 * ((r6 - target[:, 3:9]) ** 2).sum(-1).mean()
+    return position, rotation
+
+
 LIFT_KEYS = ("lift_anchor", "lift_target", "lift_valid")
 """Per-step lift labels (a teacher with ``lift_head``): the anchor the lift head reads (9, the
 expert's grasp pose in the arm-base frame, ``learning.features.anchor_row``), the waypoint the
@@ -160,9 +168,7 @@ def lift_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[torch
     valid = batch["lift_valid"] > 0.5
     if not valid.any():
         return out["lift_p"].sum() * 0.0, {}
-    t = batch["lift_target"][valid]
-    lp = (((out["lift_p"][valid] - t[:, 0:3]) / offset_scale) ** 2).sum(-1).mean()
-    lr = 10.0 * ((out["lift_r6"][valid] - t[:, 3:9]) ** 2).sum(-1).mean()
+    lp, lr = _pose_mse(out["lift_p"][valid], out["lift_r6"][valid], batch["lift_target"][valid], offset_scale)
     return lp + lr, {"lift_position": lp.item(), "lift_rotation": lr.item()}
 
 
@@ -198,8 +204,7 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
         parts.update(pointer_ce=ce.item(), offset=off.item(), stage=st.item(), rest=rest.item())
     if "free_p" in out:
         free = batch["ptr_free"]
-        fp = (((out["free_p"] - free[:, 0:3]) / offset_scale) ** 2).sum(-1).mean()
-        fr = 10.0 * ((out["free_r6"] - free[:, 3:9]) ** 2).sum(-1).mean()
+        fp, fr = _pose_mse(out["free_p"], out["free_r6"], free, offset_scale)
         loss = loss + fp + fr
         parts.update(free_position=fp.item(), free_rotation=fr.item())
     if "lift_p" in out:
