@@ -254,8 +254,8 @@ def test_missing_episode_function_is_a_clear_error_before_anything_runs(tmp_path
 
 
 def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monkeypatch):
-    """No --checkpoint: ``assets/models/<policy>.pt`` when it exists, else the clear error that
-    lists what is shipped."""
+    """No --checkpoint: ``assets/models/<policy>.pt`` (``DEFAULT_CHECKPOINTS`` maps the
+    teacher to its best file) when it exists, else the clear error that lists what is shipped."""
     import devigrasp.bench.runner as runner
 
     monkeypatch.setattr(runner, "MODELS_DIR", tmp_path)
@@ -264,6 +264,13 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
     assert cfg.checkpoints == {"student": str(tmp_path / "student.pt")}
     with pytest.raises(BenchConfigError, match="shipped checkpoints in .*: student"):
         config(policies="teacher")
+    # the teacher's default is the best measured one, not the paper-head file named after it
+    (tmp_path / "teacher.pt").write_bytes(b"x")
+    assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher.pt")}
+    (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['teacher']}.pt").write_bytes(b"x")
+    assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher_pointer_lift.pt")}
+    assert config(policies="teacher", checkpoints={"teacher": str(tmp_path / "teacher.pt")}).checkpoints \
+        == {"teacher": str(tmp_path / "teacher.pt")}
 
 
 @pytest.mark.parametrize("flags, expected", [

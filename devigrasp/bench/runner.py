@@ -95,9 +95,21 @@ def shipped_models() -> list[str]:
 
 
 def shipped_checkpoint(policy: str) -> Path | None:
-    """The shipped checkpoint of ``policy`` (``assets/models/<policy>.pt``), or None."""
+    """The shipped checkpoint named ``policy`` (``assets/models/<policy>.pt``), or None."""
     path = MODELS_DIR / f"{policy}.pt"
     return path if path.is_file() else None
+
+
+DEFAULT_CHECKPOINTS = {"teacher": "teacher_pointer_lift"}
+"""The shipped checkpoint a learned policy runs without ``--checkpoint``, where it is not the
+one named after the policy: the best measured of its kind (``assets/models/README.md``). The
+paper-head ``teacher.pt`` makes 0 % at level none; ``teacher_pointer_lift.pt`` 51.7 %."""
+
+
+def default_checkpoint(policy: str) -> Path | None:
+    """The checkpoint ``devigrasp bench --policy POLICY`` runs when none is given (the one
+    ``DEFAULT_CHECKPOINTS`` names, else the one named after the policy), or None."""
+    return shipped_checkpoint(DEFAULT_CHECKPOINTS.get(policy, policy)) or shipped_checkpoint(policy)
 
 
 @dataclass(frozen=True)
@@ -151,7 +163,7 @@ class BenchConfig:
                 raise BenchConfigError(f"--checkpoint given for {policy!r}, which is not a learned policy of this "
                                        f"run; learned policies here: {', '.join(learned) or 'none'}")
         for policy in learned:
-            shipped = shipped_checkpoint(policy)
+            shipped = default_checkpoint(policy)
             if policy not in checkpoints and shipped is not None:
                 checkpoints[policy] = str(shipped)
             if policy not in checkpoints:
