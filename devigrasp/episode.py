@@ -40,6 +40,10 @@ def make_policy(name: str, checkpoint: str | None = None):
         return ClassicalGraspPolicy(name)
     if name == "teacher" or name.startswith("student"):
         try:
+            import learning
+
+            # the same episode on any CPU (learning.REPRODUCIBLE_KERNELS): before torch loads
+            learning.pin_cpu_kernels()
             import learning.policies as lp  # noqa: F401  (the learning extra provides them)
         except ImportError as exc:
             raise RuntimeError(

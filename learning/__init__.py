@@ -7,3 +7,27 @@ simulator lives in ``devigrasp.train`` (``devigrasp train teacher|student``); th
 talks to environments only through observation attributes and imports no simulator.
 Importing this package does not import torch.
 """
+
+import os as _os
+import sys as _sys
+
+REPRODUCIBLE_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}
+"""The environment that makes torch's CPU inference give the same bits on any x86-64 CPU:
+MKL's conditional numerical reproducibility, ATen's non-vectorized kernels and oneDNN's SSE4.1
+code path. Without it MKL, ATen and oneDNN pick kernels by the CPU's instruction set (AVX2,
+AVX-512…), whose sums differ in the last bits; a learned policy's episode amplifies that into
+another episode. Measured on an AVX-512 machine: the shipped pointer teacher's 10 episodes of
+seed 0 at level none, run again with MKL held to AVX2, were the same in 0 of 10 unpinned (0 of
+10 with float64 inference too) and in 10 of 10 pinned, at the same policy time per step
+(1.9 ms). Training does not pin (ATen's vectorized kernels serve the backward passes)."""
+
+
+def pin_cpu_kernels() -> bool:
+    """Set ``REPRODUCIBLE_KERNELS`` (what the environment sets already wins) before torch is
+    imported. Returns False, changing nothing, when torch is already imported (then the
+    kernels are chosen). ``devigrasp bench`` calls it before it loads a learned policy."""
+    if "torch" in _sys.modules:
+        return False
+    for key, value in REPRODUCIBLE_KERNELS.items():
+        _os.environ.setdefault(key, value)
+    return True

@@ -902,3 +902,36 @@ def test_lift_head_drives_the_lift_from_the_goal_at_the_close():
         obs.gripper_q = 0.0                                       # closed on nothing: open again
         pol.act(obs)
     assert pol._closed == 0 and pol._anchor is None
+
+
+# --------------------------------------------------------------------------- reproducible kernels
+
+def _kernel_hash(env: dict) -> str:
+    import os
+
+    ckpt_path = ROOT / "assets" / "models" / "teacher_pointer_lift.pt"
+    out = subprocess.run([sys.executable, str(ROOT / "tests" / "_kernel_bits.py"), str(ckpt_path)],
+                         env={**os.environ, **env}, capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_pinned_kernels_give_the_same_bits_on_another_instruction_set():
+    """With ``learning.pin_cpu_kernels`` the shipped teacher's outputs on a fixed input are the
+    same bits when MKL is held to AVX2 as on this CPU's own choice; unpinned, on an AVX-512 CPU,
+    they are not (the episodes of one seed then differ from machine to machine)."""
+    assert _kernel_hash({}) == _kernel_hash({"MKL_ENABLE_INSTRUCTIONS": "AVX2"})
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists() and "avx512f" in cpuinfo.read_text():
+        unpinned = {"MKL_CBWR": "AUTO", "ONEDNN_MAX_CPU_ISA": "ALL"}
+        assert _kernel_hash({**unpinned, "ATEN_CPU_CAPABILITY": "avx512"}) != \
+            _kernel_hash({**unpinned, "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"})
+
+
+def test_the_bench_pins_the_kernels_before_torch_loads():
+    code = ("import os, sys; from devigrasp.episode import make_policy; "
+            f"make_policy('teacher', {str(ROOT / 'assets' / 'models' / 'teacher_pointer_lift.pt')!r}); "
+            "import torch; print(torch.backends.cpu.get_cpu_capability(), os.environ['MKL_CBWR'])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == ["DEFAULT", "COMPATIBLE"]
