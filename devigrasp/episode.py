@@ -38,7 +38,7 @@ def make_policy(name: str, checkpoint: str | None = None):
 
     if name in CLASSICAL_ESTIMATORS:
         return ClassicalGraspPolicy(name)
-    if name == "teacher" or name.startswith("student"):
+    if name == "teacher" or name.startswith("teacher-") or name.startswith("student"):
         try:
             import learning
 
@@ -49,8 +49,13 @@ def make_policy(name: str, checkpoint: str | None = None):
             raise RuntimeError(
                 f"policy {name!r} needs the learning package (pip install -e '.[learn]') and a "
                 f"checkpoint: {exc}") from exc
+        if name.startswith("teacher-"):
+            from .policies.estimated import EstimatedPosePolicy
+
+            return EstimatedPosePolicy(lp.load_policy("teacher", checkpoint), name.partition("-")[2])
         return lp.load_policy(name, checkpoint)
-    raise ValueError(f"unknown policy {name!r}; valid: {', '.join(CLASSICAL_ESTIMATORS)}, teacher, student")
+    raise ValueError(f"unknown policy {name!r}; valid: {', '.join(CLASSICAL_ESTIMATORS)}, teacher, "
+                     "teacher-<estimator>, student")
 
 
 @dataclass

@@ -87,6 +87,12 @@ class TeacherPolicy:
     close_tolerance = (0.008, 0.12)
     """``close_rule="arrive"``: the tight test's position [m] and rotation [rad] tolerance
     (the classical ``position_tolerance`` and ``rotation_tolerance``)."""
+    hold_open = False
+    """``close_rule="arrive"``: in the grasp stage the jaws stay at least as open as the head
+    commanded at the pre-grasp (the head's own command shuts them gradually on the way in,
+    which on an estimated target lands a jaw on the object's top). On for the teacher on an
+    estimated pose (``devigrasp.policies.estimated``); off by default: on the true pose it
+    made 67 of seeds 0–11's 120 episodes at level none against 64 (10 won, 7 lost)."""
     close_steps = 3
     close_command = -0.5
     """``close_rule="arrive"``: the gripper command while the jaws are latched shut: 2 N·m of
@@ -104,6 +110,7 @@ class TeacherPolicy:
         self._closed = 0
         self._hand_hist: list = []
         self._anchor = None
+        self._open = None
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
@@ -113,6 +120,7 @@ class TeacherPolicy:
         self._closed = 0
         self._hand_hist = []
         self._anchor = None
+        self._open = None
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
@@ -160,6 +168,11 @@ class TeacherPolicy:
             u[:6] = target_command(out["free_p"][0].numpy(), R, f["xi"])
         if self._closed:
             u[6] = self.close_command
+        elif close_rule == "arrive" and self.hold_open and pointer is not None:
+            if not grasp or self._open is None:
+                self._open = float(u[6])
+            else:
+                u[6] = max(float(u[6]), self._open)  # the rule closes the jaws, not the head
         if pointer is None and self.net.lift_head is not None \
                 and (self._closed or getattr(obs, "gripper_holding", False)):
             u[:6] = self._lift(obs, f, batch, prev)
@@ -228,6 +241,11 @@ class TeacherPolicy:
         x, y = e[3:6], e[6:9]
         angle = rotation_angle(R, np.stack([x, y, np.cross(x, y)], axis=1))
         return (float(np.linalg.norm(e[0:3] - target)), angle, float(np.linalg.norm(xi[0:3] - target)))
+
+    @property
+    def engaged(self) -> bool:
+        """The hand is going to a candidate (the gate open) or the jaws are latched shut."""
+        return self.last_pointer is not None or bool(self._closed)
 
     @property
     def pointer_state(self) -> list:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 pytest.importorskip("torch")
@@ -127,3 +128,18 @@ def test_dagger_lift_labels_are_the_experts_waypoint_in_its_grasps_frame():
     assert np.allclose(R @ rotation_from_6d(lab["lift_target"][3:]), grasp[:3, :3], atol=1e-6)
     none = Worker._lift_label(SimpleNamespace(arm_base_world=T_ab), None)
     assert none["lift_valid"] == 0.0 and not none["lift_anchor"].any() and not none["lift_target"].any()
+
+
+def test_the_shipped_teacher_runs_on_the_thm_estimate():
+    """``--policy teacher-thm`` through the bench's path: the teacher network on the thm
+    estimate at level difficult, the classical policy driving until a first estimate."""
+    from devigrasp.bench.runner import default_checkpoint
+    from devigrasp.episode import get_task, make_policy, run_task_episode
+
+    task = get_task("flat", "difficult", "mug_classic_090", max_steps=12)
+    policy = make_policy("teacher-thm", str(default_checkpoint("teacher-thm")))
+    outcome = run_task_episode(task, policy, seed=1, max_steps=12)
+    assert outcome.actions.shape == (12, 9) and abs(outcome.actions).max() <= 1
+    assert policy.held is not None and policy.classical_steps < 12
+    position, _ = task.world.object_pose()
+    assert np.linalg.norm(policy.held[:2, 3] - np.asarray(position)[:2]) < 0.1  # an estimate of this object

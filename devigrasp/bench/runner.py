@@ -109,6 +109,8 @@ paper-head ``teacher.pt`` makes 0 % at level none; ``teacher_pointer_lift.pt`` 5
 def default_checkpoint(policy: str) -> Path | None:
     """The checkpoint ``devigrasp bench --policy POLICY`` runs when none is given (the one
     ``DEFAULT_CHECKPOINTS`` names, else the one named after the policy), or None."""
+    if policy.startswith("teacher-"):
+        policy = "teacher"  # the teacher on an estimated pose runs the teacher's network
     return shipped_checkpoint(DEFAULT_CHECKPOINTS.get(policy, policy)) or shipped_checkpoint(policy)
 
 

@@ -44,12 +44,15 @@ CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm")
 """The classical grasp policy fed by each estimator (DESIGN §7)."""
 
 LEARNED_POLICIES = ("teacher", "student")
-"""Learned policies; ``student-<variant>`` names the student's ablation variants."""
+"""Learned policies; ``student-<variant>`` names the student's ablation variants and
+``teacher-<estimator>`` (``raw``, ``ema``, ``kalman``, ``thm``) the teacher on that classical
+estimator's object pose (``devigrasp.policies.estimated``)."""
 
 OBJECT_SETS = ("seen", "unseen")
 OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
 _FALLBACK_LEVELS = ("none", "easy", "medium", "difficult", "hard")
 _VARIANT = re.compile(r"^student-[a-z0-9][a-z0-9_+.-]*$")
+_ESTIMATED = re.compile(r"^teacher-(%s)$" % "|".join(p for p in CLASSICAL_POLICIES if p != "oracle"))
 _SEED_TAG = "devigrasp-bench/v1"
 
 
@@ -85,8 +88,8 @@ def valid_terrains() -> tuple[str, ...]:
 
 
 def is_learned(policy: str) -> bool:
-    """``teacher``, ``student`` and ``student-<variant>`` load a checkpoint."""
-    return policy in LEARNED_POLICIES or bool(_VARIANT.match(policy))
+    """``teacher``, ``teacher-<estimator>``, ``student`` and ``student-<variant>`` load a checkpoint."""
+    return policy in LEARNED_POLICIES or bool(_VARIANT.match(policy)) or bool(_ESTIMATED.match(policy))
 
 
 def check_policy(policy: str) -> str:
@@ -94,7 +97,8 @@ def check_policy(policy: str) -> str:
         return policy
     raise BenchConfigError(
         f"unknown policy {policy!r}; valid policies: {', '.join(CLASSICAL_POLICIES + LEARNED_POLICIES)}, "
-        "or student-<variant> (learned ones need --checkpoint)")
+        "teacher-<estimator> (estimator in raw, ema, kalman, thm) or student-<variant> "
+        "(learned ones need --checkpoint)")
 
 
 def check_choice(kind: str, value: str, valid: tuple[str, ...]) -> str:

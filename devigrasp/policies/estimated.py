@@ -1,0 +1,99 @@
+"""A privileged learned policy deployed on a classical estimator's object pose.
+
+``EstimatedPosePolicy(inner, estimator)`` is what ``devigrasp bench --policy teacher-<estimator>``
+runs (``teacher-thm``, ``teacher-kalman``…): the teacher network, whose only privileged inputs
+are the object's pose and the table's height, sees instead what the named estimator of the
+classical policy makes of the degraded views. It measures how much of the teacher survives
+without its privileged pose, the teacher–student gap with the perception pipeline held fixed.
+
+How the estimate is made: a ``ClassicalGraspPolicy(estimator)`` runs alongside on every
+observation and its commands are discarded. Its object estimate (``object_world``: the
+``perception`` estimator's target point pushed back to the object's centre, the table top seen
+around it as the base, the yaw of the mask's principal axis) replaces
+``obs.object_pose_world``, and the estimate's base height replaces ``obs.table_height``.
+Nothing else of the observation is privileged for the teacher (``learning.features``).
+
+Two rules, both the classical policy's own:
+
+- **Hold the estimate while the hand works.** Once the teacher's gate is open (or its jaws
+  latched), the pose it sees is held until the estimate moves more than the classical
+  ``replan_distance`` (3 cm) from it; the classical policy re-plans on the same test. A
+  degraded estimate jitters by about a centimetre from step to step, and the teacher's
+  "arrived" tests (the goal within 1 mm of the pointed pre-grasp) never pass on a target that
+  moves under them.
+- **No estimate yet, no teacher.** Until the estimator has seen the target once, the classical
+  policy's own command drives (it stops, looks, and backs off to bring a target into view).
+  ``classical_steps`` counts those steps.
+
+The teacher runs with ``hold_open``: its jaws stay as open as at the pre-grasp until its close
+rule shuts them. Its own command closes them gradually on the way in, and on an estimate a
+centimetre off that landed a jaw on a ball's top (seed 0, level difficult: 1 of 10 episodes
+without it, 3 of 10 with it).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from .classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
+
+ESTIMATED_POLICY_ESTIMATORS = tuple(e for e in CLASSICAL_ESTIMATORS if e != "oracle")
+"""The estimators a ``teacher-<estimator>`` policy takes (``oracle`` is the teacher itself)."""
+
+
+class EstimatedPosePolicy:
+    """``reset(obs, grasps, object_size, com=None)`` and ``act(obs)`` like the policies it
+    wraps; ``inner`` is a ``learning.policies.TeacherPolicy`` (anything with ``reset``,
+    ``act`` and an ``engaged`` flag: the hand committed to a candidate or the jaws latched)."""
+
+    def __init__(self, inner, estimator: str = "thm", urdf_path=None):
+        if estimator not in ESTIMATED_POLICY_ESTIMATORS:
+            raise ValueError(f"unknown estimator {estimator!r} for a teacher on estimated poses; "
+                             f"valid: {', '.join(ESTIMATED_POLICY_ESTIMATORS)}")
+        self.inner = inner
+        if hasattr(inner, "hold_open"):
+            inner.hold_open = True
+        self.estimator = ClassicalGraspPolicy(estimator, urdf_path=urdf_path)
+        self.name = self.estimator_name = f"teacher-{estimator}"
+        self.held = None
+        self.classical_steps = 0
+
+    @property
+    def log(self) -> list[str]:
+        """The estimator's last lines, then the teacher's (a record keeps the tail)."""
+        lines = [f"estimator: {line}" for line in self.estimator.log[-5:]]
+        if self.classical_steps:
+            lines.append(f"{self.classical_steps} steps before a first estimate, driven by the classical policy")
+        return lines + list(self.inner.log)
+
+    def reset(self, obs, grasps, object_size, com=None) -> None:
+        self.inner.reset(obs, grasps, object_size, com=com)
+        self.estimator.reset(obs, grasps, object_size, com=com)
+        self.held = None
+        self.classical_steps = 0
+
+    def act(self, obs) -> np.ndarray:
+        a = self.estimator.act(obs)
+        T = self.estimator.object_world
+        if T is None:
+            self.classical_steps += 1
+            return a
+        held = self.held
+        if held is None or not self.inner.engaged \
+                or np.linalg.norm(T[:3, 3] - held[:3, 3]) > self.estimator.cfg.replan_distance:
+            self.held = held = np.array(T, float)
+        return self.inner.act(_with_pose(obs, held))
+
+
+def _with_pose(obs, T_world_object: np.ndarray):
+    """``obs`` with the object's pose and the table's height (its base) replaced."""
+    changes = {"object_pose_world": T_world_object, "table_height": float(T_world_object[2, 3])}
+    if dataclasses.is_dataclass(obs):
+        return dataclasses.replace(obs, **changes)
+    out = copy.copy(obs)
+    for key, value in changes.items():
+        setattr(out, key, value)
+    return out
