@@ -20,16 +20,19 @@ from .task import GraspTask, StepObservation, TaskConfig
 _TASKS: dict[tuple, GraspTask] = {}
 
 
-def get_task(terrain: str, level: str, obj: str, max_steps: int = 150) -> GraspTask:
-    """A cached task for this process (one world per terrain), reconfigured for the episode."""
+def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_views: bool = True) -> GraspTask:
+    """A cached task for this process (one world per terrain), reconfigured for the episode:
+    every setting a caller may change is set on each call (a teacher's DAgger rollout turns
+    the views off; a bench episode after it in the same process must see them again)."""
     key = (terrain,)
     task = _TASKS.get(key)
     if task is None:
-        task = GraspTask(TaskConfig(terrain=terrain, level=level, object=obj, max_steps=max_steps))
+        task = GraspTask(TaskConfig(terrain=terrain, level=level, object=obj, max_steps=max_steps,
+                                    render_views=render_views))
         _TASKS[key] = task
     from dataclasses import replace
 
-    task.config = replace(task.config, level=level, object=obj, max_steps=max_steps)
+    task.config = replace(task.config, level=level, object=obj, max_steps=max_steps, render_views=render_views)
     return task
 
 

@@ -229,8 +229,7 @@ class Worker:
 
         cfg = self.cfg
         t0 = time.perf_counter()
-        task = get_task(cfg.terrain, cfg.level, obj, cfg.max_steps)
-        task.config = replace(task.config, render_views=cfg.kind == "student")
+        task = get_task(cfg.terrain, cfg.level, obj, cfg.max_steps, render_views=cfg.kind == "student")
         obs = task.reset(seed, object_name=obj)
         grasps = grasps_for(task.object_spec)
         size = task.object_spec.size

@@ -140,6 +140,6 @@ def test_the_shipped_teacher_runs_on_the_thm_estimate():
     policy = make_policy("teacher-thm", str(default_checkpoint("teacher-thm")))
     outcome = run_task_episode(task, policy, seed=1, max_steps=12)
     assert outcome.actions.shape == (12, 9) and abs(outcome.actions).max() <= 1
-    assert policy.held is not None and policy.classical_steps < 12
+    assert policy.held is not None and policy.classical_steps < 12, (policy.classical_steps, policy.log)
     position, _ = task.world.object_pose()
     assert np.linalg.norm(policy.held[:2, 3] - np.asarray(position)[:2]) < 0.1  # an estimate of this object

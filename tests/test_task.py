@@ -397,3 +397,12 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
         if pol.phase == Phase.PREGRASP:
             break
     assert pol.phase == Phase.PREGRASP and pol._plan[4:6] != plan[4:6], pol.log[-4:]
+
+
+def test_the_cached_task_sees_again_after_a_teachers_rollout_turned_its_views_off():
+    from devigrasp.episode import get_task
+
+    task = get_task("flat", "none", "mug_classic_090", render_views=False)   # as a teacher's DAgger rollout
+    assert not task.config.render_views and task.reset(0).views == {}
+    task = get_task("flat", "difficult", "mug_classic_090")                  # as a bench episode after it
+    assert task.config.render_views and set(task.reset(0).views) == {"forward", "wrist"}
