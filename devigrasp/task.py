@@ -149,6 +149,9 @@ class StepObservation:
     """Privileged: table top z [m] (world)."""
     jitter: object = field(repr=False, default=None)
     """``jitter(point, view) -> point``: this step's seeded 3-D jitter for a view's estimate."""
+    table_front_x: float = float("nan")
+    """Privileged: world x [m] of the table's front face (the table is axis-aligned, the robot
+    starts facing +x), what the classical policy measures in the forward depth image."""
 
 
 @dataclass
@@ -251,6 +254,7 @@ class GraspTask:
         obj_pos, _ = self.world.object_pose()
         self._obj_z0 = float(obj_pos[2])
         self._table_top = layout.table_center[2]
+        self._table_front_x = float(layout.table_center[0] - 0.5 * self.world.config.table_size[0])
         return self._observe()
 
     def _tick(self) -> None:
@@ -300,7 +304,7 @@ class GraspTask:
             gripper_q=float(self.bridge.state.q[self.model.gripper_idx]),
             gripper_holding=bool(self.controller.gripper_holding), base_velocity=np.array([v_fwd, ang[2]]),
             object_pose_world=T_obj, object_name=spec.name, object_category=spec.category,
-            table_height=float(self._table_top), jitter=jitter,
+            table_height=float(self._table_top), jitter=jitter, table_front_x=self._table_front_x,
         )
 
     def step(self, action: np.ndarray) -> StepResult:

@@ -241,7 +241,8 @@ class Worker:
             policy = TeacherPolicy(net) if cfg.kind == "teacher" else StudentPolicy(net, max_steps=cfg.max_steps)
             policy.reset(obs, grasps, size)
         if cfg.kind == "teacher":
-            feat = TeacherFeaturizer(n_grasps=model_cfg.get("n_grasps", 64), max_steps=cfg.max_steps)
+            feat = TeacherFeaturizer(n_grasps=model_cfg.get("n_grasps", 64), max_steps=cfg.max_steps,
+                                     table_face=model_cfg.get("table_face", False))
             feat.reset(obs, grasps, size, obs.object_category)
         else:
             feat = StudentFeaturizer(window=model_cfg.get("window", 4), max_steps=cfg.max_steps)
@@ -348,7 +349,9 @@ class Worker:
         u = env.unwrapped
         self._oracle = self._expert()
         self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
-        self._feat = TeacherFeaturizer(max_steps=self.cfg.max_steps)
+        model = self.cfg.model or {}
+        self._feat = TeacherFeaturizer(n_grasps=model.get("n_grasps", 64), max_steps=self.cfg.max_steps,
+                                       table_face=model.get("table_face", False))
         self._feat.reset(u.task_observation, u.grasps, u.task.object_spec.size, u.task_observation.object_category)
         self._ret = 0.0
         self._len = 0

@@ -18,7 +18,9 @@ Vectors (all float32):
                   matrix columns (the continuous 6-D form; RPY wraps).
 ``xi`` (10 + 1)   task context: accumulated EE goal position [m], sin and cos of its RPY,
                   step / ``max_steps``; the teacher's also the table top height over the arm
-                  base [m] (privileged).
+                  base [m] (privileged), and with ``TeacherConfig.table_face`` (+ 1) the
+                  distance along the heading to the table's front face [m] (privileged,
+                  ``table_face_distance``).
 ``f_o`` (16)      object feature, a deterministic geometric descriptor of the object: size (3)
                   [m], category one-hot (6, ``CATEGORIES``), footprint aspect (short/long
                   side), height / footprint, and five numbers of its offline antipodal grasp
@@ -193,12 +195,26 @@ def ee_state(obs) -> np.ndarray:
     return np.concatenate([T[:3, 3], T[:3, 0], T[:3, 1]]).astype(np.float32)
 
 
-def task_context(obs, max_steps: int = 150, privileged: bool = False) -> np.ndarray:
+def task_context(obs, max_steps: int = 150, privileged: bool = False, table_face: bool = False) -> np.ndarray:
     g = np.asarray(obs.ee_goal, float)
     xi = [g[:3], np.sin(g[3:]), np.cos(g[3:]), [obs.step / max_steps]]
     if privileged:
         xi.append([obs.table_height - obs.arm_base_world[2, 3]])
+    if table_face:
+        xi.append([table_face_distance(obs)])
     return np.concatenate(xi).astype(np.float32)
+
+
+def table_face_distance(obs, far: float = 2.0) -> float:
+    """[m] from the arm base to the table's front face (``obs.table_front_x``, privileged) along
+    the heading, clipped to [−0.5, ``far``]; ``far`` when unknown or facing away. The classical
+    policy stops its approach on this distance (measured in its forward depth image)."""
+    T = np.asarray(obs.arm_base_world, float)
+    front = float(getattr(obs, "table_front_x", float("nan")))
+    heading = T[0, 0]
+    if not math.isfinite(front) or heading < 0.2:
+        return far
+    return float(np.clip((front - T[0, 3]) / heading, -0.5, far))
 
 
 def object_feature(size, category: str, grasps) -> np.ndarray:
@@ -236,8 +252,9 @@ def grasp_candidates(obs, grasps, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
 class TeacherFeaturizer:
     """Privileged features per step: ``{"f_o", "s", "e", "xi", "G", "G_mask"}``."""
 
-    def __init__(self, n_grasps: int = 64, max_steps: int = 150):
+    def __init__(self, n_grasps: int = 64, max_steps: int = 150, table_face: bool = False):
         self.n_grasps, self.max_steps = int(n_grasps), int(max_steps)
+        self.table_face = bool(table_face)
         self.grasps = None
         self.f_o = None
 
@@ -248,7 +265,8 @@ class TeacherFeaturizer:
     def __call__(self, obs) -> dict:
         G, mask = grasp_candidates(obs, self.grasps, self.n_grasps)
         return {"f_o": self.f_o, "s": robot_state(obs), "e": ee_state(obs),
-                "xi": task_context(obs, self.max_steps, privileged=True), "G": G, "G_mask": mask}
+                "xi": task_context(obs, self.max_steps, privileged=True, table_face=self.table_face),
+                "G": G, "G_mask": mask}
 
 
 def quantize_view(mask: np.ndarray, depth: np.ndarray) -> np.ndarray:

@@ -102,7 +102,7 @@ class TeacherPolicy:
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
         self.doc = doc or {}
-        self.featurizer = TeacherFeaturizer(n_grasps=net.config.n_grasps)
+        self.featurizer = TeacherFeaturizer(n_grasps=net.config.n_grasps, table_face=net.config.table_face)
         self.log: list[str] = []
         self.last_alpha = None
         self.last_pointer = None

@@ -148,6 +148,11 @@ class TeacherConfig:
     predicts in the frame of the hand's pose at the close (the *anchor*), instead of the direct
     head's increments (module docstring)."""
 
+    table_face: bool = False
+    """ξ also holds the distance from the arm base to the table's front face
+    (``learning.features.table_face_distance``, privileged), on which the classical expert
+    stops its approach."""
+
     def __post_init__(self):
         if self.pooling not in ("attention", "mean"):
             raise ValueError(f"unknown pooling {self.pooling!r}; valid: attention, mean")
@@ -262,7 +267,7 @@ class TeacherNet(nn.Module):
         super().__init__()
         c = self.config = config or TeacherConfig()
         self.phi_o = mlp([N_FO, c.d_o, c.d_o])
-        d_state = c.d_o + N_S + N_E + N_XI_TEACHER
+        d_state = c.d_o + N_S + N_E + N_XI_TEACHER + int(c.table_face)
         self.attention = GraspAttention(d_state, N_G, c.d, c.d_g, c.pooling)
         self.head = mlp([d_state + c.d_g, *c.hidden, 9], out_act=nn.Tanh)
         self.pointer_head = (mlp([d_state + c.d_g + N_G + N_HAND + 2, *c.hidden, 11])

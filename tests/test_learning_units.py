@@ -31,6 +31,7 @@ from learning.features import (
     TeacherFeaturizer,
     grasp_candidates,
     quantize_view,
+    table_face_distance,
 )
 from learning.ppo import PPO, PPOConfig, gae, ppo_loss
 from learning.student import StudentConfig, StudentNet, TemporalMemoryAttention
@@ -373,6 +374,34 @@ def test_grasp_candidates_in_the_arm_base_frame():
     f = tf(_dummy_obs(0))
     assert f["f_o"].shape == (16,) and f["f_o"][3 + 4] == 1.0  # mug one-hot
     assert np.isclose(f["xi"][-1], -0.1)                       # table 0.4 − arm base 0.5
+    assert f["xi"].shape == (11,)
+
+
+def test_table_face_distance_along_the_heading():
+    """``table_face=True`` appends the arm base's distance to the table's front face along
+    its heading (privileged), clipped, ``far`` when unknown or facing away."""
+    obs = _dummy_obs(0)                                        # arm base at x = 0, heading +x
+    obs.table_front_x = 0.85
+    assert table_face_distance(obs) == pytest.approx(0.85)
+    c, s_ = math.cos(math.pi / 3), math.sin(math.pi / 3)
+    obs.arm_base_world[:2, :2] = [[c, -s_], [s_, c]]           # turned 60°: the ray is twice as long
+    assert table_face_distance(obs) == pytest.approx(1.7)
+    obs.arm_base_world[:2, :2] = [[-1, 0], [0, -1]]            # facing away
+    assert table_face_distance(obs) == 2.0
+    obs = _dummy_obs(0)
+    assert table_face_distance(obs) == 2.0                     # no table_front_x (nan default)
+    obs.table_front_x = -3.0
+    assert table_face_distance(obs) == -0.5
+    P = np.eye(4)
+    grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
+    tf = TeacherFeaturizer(n_grasps=3, table_face=True)
+    tf.reset(obs, grasps, (0.1, 0.1, 0.1))
+    f = tf(obs)
+    assert f["xi"].shape == (12,) and f["xi"][-1] == -0.5 and np.isclose(f["xi"][-2], -0.1)
+    net = TeacherNet(TeacherConfig(head="pointer", table_face=True))
+    out = net.pointer({k: torch.as_tensor(np.asarray(v, np.float32))[None] for k, v in f.items()})
+    assert out["u"].shape == (1, 9)
+    assert not TeacherConfig.from_dict({"head": "pointer"}).table_face  # checkpoints before it load
 
 
 def test_quantized_view_and_student_featurizer_hold():

@@ -399,6 +399,18 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     assert pol.phase == Phase.PREGRASP and pol._plan[4:6] != plan[4:6], pol.log[-4:]
 
 
+def test_the_privileged_table_front_is_where_a_ray_hits_the_table(task):
+    """``StepObservation.table_front_x`` (the teacher's ``table_face`` feature) is the table's
+    face as the simulator has it: a ray cast along +x just under the table top hits there."""
+    import pybullet as pb
+
+    obs = task.reset(5)
+    top = obs.table_height
+    hit = pb.rayTest([0.6, 0.0, top - 0.05], [3.0, 0.0, top - 0.05], physicsClientId=task.world.client)[0]
+    assert hit[0] == task.world.table_id
+    assert hit[3][0] == pytest.approx(obs.table_front_x, abs=1e-3)
+
+
 def test_the_cached_task_sees_again_after_a_teachers_rollout_turned_its_views_off():
     from devigrasp.episode import get_task
 
