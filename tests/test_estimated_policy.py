@@ -25,6 +25,7 @@ class Inner:
 
     def act(self, obs):
         self.seen.append((obs.object_pose_world.copy(), obs.table_height))
+        self.shown = obs
         return np.full(9, 0.5)
 
 
@@ -57,7 +58,7 @@ def policy():
 
 
 def _obs():
-    return SimpleNamespace(object_pose_world=_pose(9.0, 9.0), table_height=9.0, step=0)
+    return SimpleNamespace(object_pose_world=_pose(9.0, 9.0), table_height=9.0, table_front_x=1.2, step=0)
 
 
 def test_the_classical_policy_drives_until_a_first_estimate(policy):
@@ -73,6 +74,7 @@ def test_the_teacher_sees_the_estimate_not_the_true_pose(policy):
     T, table = policy.inner.seen[-1]
     assert np.all(a == 0.5) and np.allclose(T, _pose(0.8, 0.42)) and table == pytest.approx(0.42)
     assert obs.object_pose_world[0, 3] == 9.0  # the caller's observation is not changed
+    assert np.isnan(policy.inner.shown.table_front_x)  # the privileged table face is withheld
 
 
 def test_the_estimate_is_held_while_the_teacher_is_engaged(policy):

@@ -10,8 +10,9 @@ How the estimate is made: a ``ClassicalGraspPolicy(estimator)`` runs alongside o
 observation and its commands are discarded. Its object estimate (``object_world``: the
 ``perception`` estimator's target point pushed back to the object's centre, the table top seen
 around it as the base, the yaw of the mask's principal axis) replaces
-``obs.object_pose_world``, and the estimate's base height replaces ``obs.table_height``.
-Nothing else of the observation is privileged for the teacher (``learning.features``).
+``obs.object_pose_world``, and the estimate's base height replaces ``obs.table_height``. The
+table's front face (``obs.table_front_x``, read by a teacher trained with ``table_face``) is
+withheld. Nothing else of the observation is privileged for the teacher (``learning.features``).
 
 Two rules, both the classical policy's own:
 
@@ -89,8 +90,10 @@ class EstimatedPosePolicy:
 
 
 def _with_pose(obs, T_world_object: np.ndarray):
-    """``obs`` with the object's pose and the table's height (its base) replaced."""
-    changes = {"object_pose_world": T_world_object, "table_height": float(T_world_object[2, 3])}
+    """``obs`` with the object's pose and the table's height (its base) replaced, and the
+    table's privileged front face (``TeacherConfig.table_face``) unknown."""
+    changes = {"object_pose_world": T_world_object, "table_height": float(T_world_object[2, 3]),
+               "table_front_x": float("nan")}
     if dataclasses.is_dataclass(obs):
         return dataclasses.replace(obs, **changes)
     out = copy.copy(obs)
