@@ -103,7 +103,8 @@ def shipped_checkpoint(policy: str) -> Path | None:
 DEFAULT_CHECKPOINTS = {"teacher": "teacher_pointer_lift"}
 """The shipped checkpoint a learned policy runs without ``--checkpoint``, where it is not the
 one named after the policy: the best measured of its kind (``assets/models/README.md``). The
-paper-head ``teacher.pt`` makes 0 % at level none; ``teacher_pointer_lift.pt`` 51.7 %."""
+paper-head ``teacher.pt`` makes 0 % at level none; ``teacher_pointer_lift.pt`` 53.3 % (seeds 0–11,
+kernels pinned)."""
 
 
 def default_checkpoint(policy: str) -> Path | None:

@@ -52,7 +52,9 @@ OBJECT_SETS = ("seen", "unseen")
 OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
 _FALLBACK_LEVELS = ("none", "easy", "medium", "difficult", "hard")
 _VARIANT = re.compile(r"^student-[a-z0-9][a-z0-9_+.-]*$")
-_ESTIMATED = re.compile(r"^teacher-(%s)$" % "|".join(p for p in CLASSICAL_POLICIES if p != "oracle"))
+ESTIMATED_TEACHER_ESTIMATORS = tuple(p for p in CLASSICAL_POLICIES if p != "oracle")
+"""The estimators of ``teacher-<estimator>`` (``oracle``'s pose is the true one: ``teacher``)."""
+_ESTIMATED = re.compile(r"^teacher-(%s)$" % "|".join(ESTIMATED_TEACHER_ESTIMATORS))
 _SEED_TAG = "devigrasp-bench/v1"
 
 
@@ -97,7 +99,7 @@ def check_policy(policy: str) -> str:
         return policy
     raise BenchConfigError(
         f"unknown policy {policy!r}; valid policies: {', '.join(CLASSICAL_POLICIES + LEARNED_POLICIES)}, "
-        "teacher-<estimator> (estimator in raw, ema, kalman, thm) or student-<variant> "
+        f"teacher-<estimator> (estimator in {', '.join(ESTIMATED_TEACHER_ESTIMATORS)}) or student-<variant> "
         "(learned ones need --checkpoint)")
 
 
