@@ -39,10 +39,8 @@ import dataclasses
 
 import numpy as np
 
-from .classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
-
-ESTIMATED_POLICY_ESTIMATORS = tuple(e for e in CLASSICAL_ESTIMATORS if e != "oracle")
-"""The estimators a ``teacher-<estimator>`` policy takes (``oracle`` is the teacher itself)."""
+from ..bench.spec import ESTIMATED_TEACHER_ESTIMATORS
+from .classical import ClassicalGraspPolicy
 
 
 class EstimatedPosePolicy:
@@ -51,9 +49,9 @@ class EstimatedPosePolicy:
     ``act`` and an ``engaged`` flag: the hand committed to a candidate or the jaws latched)."""
 
     def __init__(self, inner, estimator: str = "thm", urdf_path=None):
-        if estimator not in ESTIMATED_POLICY_ESTIMATORS:
+        if estimator not in ESTIMATED_TEACHER_ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r} for a teacher on estimated poses; "
-                             f"valid: {', '.join(ESTIMATED_POLICY_ESTIMATORS)}")
+                             f"valid: {', '.join(ESTIMATED_TEACHER_ESTIMATORS)}")
         self.inner = inner
         if hasattr(inner, "hold_open"):
             inner.hold_open = True
