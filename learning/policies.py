@@ -99,6 +99,15 @@ class TeacherPolicy:
     the task's 4 N·m bound (``controllers.command.gripper_torque``), the squeeze the shipped
     checkpoint was trained and benched with before the command's magnitude set the force."""
 
+    explore = None
+    """PPO rollouts of a pointer head (``devigrasp.train``): a ``numpy.random.Generator`` that
+    draws the two decisions PPO fine-tunes, the gate and the candidate it opens on
+    (``_sample_decisions``); None (inference): both deterministic, as trained. Everything else
+    (offsets, stage and close rules, the lift) stays the deterministic network's."""
+    gate_temperature = 2.0
+    pointer_temperature = 0.5
+    """``explore``: the temperatures of the gate's and the candidate's distributions."""
+
     def __init__(self, net, doc: dict | None = None):
         self.net = net.eval()
         self.doc = doc or {}
@@ -111,6 +120,7 @@ class TeacherPolicy:
         self._hand_hist: list = []
         self._anchor = None
         self._open = None
+        self.last_decision = None
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
@@ -121,15 +131,17 @@ class TeacherPolicy:
         self._hand_hist = []
         self._anchor = None
         self._open = None
+        self.last_decision = None
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
-        f = self.featurizer(obs)
+        f = self.last_features = self.featurizer(obs)
         if self.net.pointer_head is None:
             u, alpha = self.net(as_batch(f))
             self.last_alpha = alpha[0].numpy()
             return u[0].numpy().astype(np.float64)
-        prev = torch.tensor([self.pointer_state])
+        prev_state = self.pointer_state
+        prev = torch.tensor([prev_state])
         batch = as_batch(f)
         out = self.net.pointer(batch, prev=prev)
         k = int(out["index"][0])
@@ -139,6 +151,18 @@ class TeacherPolicy:
             # hysteresis: stay with the candidate the hand is going to unless another one is
             # clearly preferred (near-equal candidates swapped the argmax from step to step)
             out = self.net.pointer(batch, index=torch.tensor([last]), prev=prev)
+        gate_open = float(out["gate"][0]) > 0.0
+        decision = {"ptr_prev": np.asarray(prev_state, np.float32), "gate_index": np.int64(out["index"][0]),
+                    "gate_free": np.float32(0.0), "gate_open": np.float32(gate_open),
+                    "k_free": np.float32(0.0), "k": np.int64(-1),
+                    "lift_anchor": np.zeros(9, np.float32), "lift_on": np.float32(0.0)}
+        if self.explore is not None and f["G_mask"].any() and not self._closed:
+            gate_open, sampled = self._sample_decisions(out, last is None)
+            decision.update(gate_free=np.float32(1.0), gate_open=np.float32(gate_open))
+            if sampled is not None:
+                decision.update(k_free=np.float32(1.0), k=np.int64(sampled))
+                out = self.net.pointer(batch, index=torch.tensor([sampled]), prev=prev)
+        self.last_decision = decision
         alpha = self.last_alpha = out["alpha"][0].numpy()
         u = out["u"][0].numpy().astype(np.float64)
         pointer, grasp = None, False
@@ -149,8 +173,8 @@ class TeacherPolicy:
         if close_rule not in CLOSE_RULES:
             raise ValueError(f"unknown close_rule {close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
         self._hand_hist = (self._hand_hist + [np.asarray(f["e"][0:3], float)])[-4:]
-        if float(out["gate"][0]) > 0.0 and f["G_mask"].any():
-            pointer = int(out["index"][0])  # argmax α (never a padded candidate)
+        if gate_open and f["G_mask"].any():
+            pointer = int(out["index"][0])  # argmax α, or the sampled one (never a padded candidate)
             grasp = float(out["stage"][0]) > 0.0
             if rule != "learned" and pointer == self.last_pointer:
                 grasp = grasp or self._last_stage
@@ -183,6 +207,22 @@ class TeacherPolicy:
         self.last_pointer, self._last_stage = pointer, grasp
         return u
 
+    def _sample_decisions(self, out: dict, fresh: bool) -> tuple:
+        """``explore``: the gate drawn from Bernoulli(σ(gate / gate_temperature)) and, when it
+        opens fresh (no candidate at the last step), the candidate from softmax(logits /
+        pointer_temperature) over the valid ones (``learning.ppo.decision_log_prob`` gives
+        the same draw's log-probability). Returns ``(gate open, sampled candidate or None)``."""
+        rng = self.explore
+        p_open = 1.0 / (1.0 + np.exp(-float(out["gate"][0]) / self.gate_temperature))
+        gate_open = bool(rng.random() < p_open)
+        if not (gate_open and fresh):
+            return gate_open, None
+        logits = out["logits"][0].double().numpy() / self.pointer_temperature
+        valid = np.isfinite(logits)
+        w = np.exp(logits[valid] - logits[valid].max())
+        idx = np.flatnonzero(valid)
+        return gate_open, int(idx[rng.choice(len(idx), p=w / w.sum())])
+
     def _lift(self, obs, f: dict, batch: dict, prev) -> np.ndarray:
         """The lift head's command (``TeacherConfig.lift_head``): toward its target in the
         frame of the anchor, the goal's world pose at the lift's first step."""
@@ -194,6 +234,8 @@ class TeacherPolicy:
             self._anchor = T_ab @ T
             self.log.append(f"{obs.step}: lift")
         a = anchor_row(np.linalg.inv(T_ab) @ self._anchor)
+        if self.last_decision is not None:
+            self.last_decision.update(lift_anchor=a, lift_on=np.float32(1.0))
         out = self.net.pointer(batch, prev=prev, anchor=torch.from_numpy(a).unsqueeze(0))
         return lift_command(a, out["lift_p"][0].numpy(), out["lift_r6"][0].numpy(), f["xi"])
 

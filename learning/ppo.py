@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from .ppo_config import PPOConfig  # noqa: F401  (re-exported: learning.ppo.PPOConfig)
 
@@ -85,7 +86,7 @@ class PPO:
 
     def update(self, batch: dict) -> dict:
         cfg = self.cfg
-        n = batch["actions"].shape[0]
+        n = batch["advantages"].shape[0]
         adv = batch["advantages"]
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         stats: dict[str, float] = {}
@@ -95,18 +96,17 @@ class PPO:
             perm = torch.randperm(n, generator=self.generator)
             for idx in perm.chunk(cfg.minibatches):
                 obs = {k: v[idx] for k, v in batch["obs"].items()}
-                dist = self.net.distribution(obs)
-                logp = dist.log_prob(batch["actions"][idx]).sum(-1)
+                logp, entropy, extra = self.policy_terms(obs, batch, idx)
                 values = self.net.value(obs)
                 terms = ppo_loss(logp, batch["logp"][idx], adv[idx], values, batch["values"][idx],
-                                 batch["returns"][idx], dist.entropy().sum(-1), clip=cfg.clip,
+                                 batch["returns"][idx], entropy, clip=cfg.clip,
                                  value_clip=cfg.value_clip, value_coef=cfg.value_coef,
                                  entropy_coef=cfg.entropy_coef)
                 loss = cfg.value_coef * terms["value"] if critic_only else terms["loss"]
-                if not critic_only and self.bc_coef > 0 and "labels" in batch:
-                    bc = ((dist.mean - batch["labels"][idx]) ** 2).sum(-1).mean()
-                    loss = loss + self.bc_coef * bc
-                    terms["bc"] = bc
+                if not critic_only:
+                    for term in extra.values():
+                        loss = loss + term[0] * term[1]
+                terms.update({k: v[1] for k, v in extra.items()})
                 self.opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
@@ -120,5 +120,105 @@ class PPO:
             self.bc_coef *= cfg.bc_decay
         out = {k: v / max(count, 1) for k, v in stats.items()}
         out["bc_coef"] = self.bc_coef
-        out["std"] = float(self.net.log_std.detach().exp().mean())
+        out["std"] = self.spread()
         return out
+
+    def policy_terms(self, obs: dict, batch: dict, idx) -> tuple:
+        """``(log π(a), entropy, {name: (weight, loss)})`` of one minibatch: the diagonal
+        Gaussian around the network's command, and the BC term toward the expert's labels."""
+        dist = self.net.distribution(obs)
+        logp = dist.log_prob(batch["actions"][idx]).sum(-1)
+        extra = {}
+        if self.bc_coef > 0 and "labels" in batch:
+            extra["bc"] = (self.bc_coef, ((dist.mean - batch["labels"][idx]) ** 2).sum(-1).mean())
+        return logp, dist.entropy().sum(-1), extra
+
+    def spread(self) -> float:
+        """The exploration's scale for the log (the Gaussian's mean std)."""
+        return float(self.net.log_std.detach().exp().mean())
+
+
+DECISION_KEYS = ("ptr_prev", "gate_index", "gate_free", "gate_open", "k_free", "k", "lift_anchor", "lift_on")
+"""What a pointer head's PPO rollout records per step beside the teacher's features
+(``learning.policies.TeacherPolicy.last_decision``)."""
+
+
+def decision_log_prob(net, obs: dict, gate_temperature: float = 2.0, pointer_temperature: float = 0.5):
+    """Log-probability and entropy (B,) of a pointer head's sampled decisions
+    (``TeacherPolicy._sample_decisions``), and the pointer output the gate was read from::
+
+        log π = gate_free · log Bernoulli(gate_open; σ(gate / T_g))
+              + k_free · log softmax(logits / T_p)[k]
+
+    ``gate`` is read on candidate ``gate_index`` with the step's ``ptr_prev`` memory, as the
+    rollout read it; a step with neither decision free has log π = 0."""
+    out = net.pointer(obs, index=obs["gate_index"], prev=obs["ptr_prev"])
+    g = out["gate"] / gate_temperature
+    opened, gate_free = obs["gate_open"], obs["gate_free"]
+    logp = gate_free * (opened * F.logsigmoid(g) + (1 - opened) * F.logsigmoid(-g))
+    p = torch.sigmoid(g)
+    entropy = gate_free * -(p * F.logsigmoid(g) + (1 - p) * F.logsigmoid(-g))
+    logits = out["logits"] / pointer_temperature
+    free = obs["k_free"] > 0.5
+    if free.any():
+        logq = torch.log_softmax(logits[free], dim=-1)
+        k = obs["k"][free].long()
+        lp = logq.gather(1, k[:, None]).squeeze(1)
+        q = logq.exp()
+        ent = -(q * torch.nan_to_num(logq, neginf=0.0)).sum(-1)
+        logp = logp.index_put((free.nonzero().squeeze(1),), logp[free] + lp)
+        entropy = entropy.index_put((free.nonzero().squeeze(1),), entropy[free] + ent)
+    return logp, entropy, out
+
+
+def anchor_loss(net, ref, obs: dict, offset_scale: float = 0.01) -> torch.Tensor:
+    """How far a pointer head's deterministic outputs moved from the reference network's
+    (``ref``, the fine-tuning's start) on the rollout's states, at the candidate the hand was
+    sent to: MSE of the direct command, of both offsets and of the lift target (in units of
+    ``offset_scale`` [m], the lift's rotation columns ×10, as ``learning.dagger``'s losses),
+    of the gripper and base commands, and the KL of the stage's Bernoulli from the reference's. Decision
+    PPO moves the gate and the attention; this keeps the rest where behaviour cloning put it."""
+    index = torch.where(obs["k_free"] > 0.5, obs["k"], obs["gate_index"])
+    anchor = obs["lift_anchor"]
+    cur = net.pointer(obs, index=index, prev=obs["ptr_prev"], anchor=anchor)
+    with torch.no_grad():
+        tgt = ref.pointer(obs, index=index, prev=obs["ptr_prev"], anchor=anchor)
+    loss = ((cur["u"] - tgt["u"]) ** 2).sum(-1).mean() + ((cur["rest"] - tgt["rest"]) ** 2).sum(-1).mean()
+    for key in ("offset_pre", "offset_grasp"):
+        loss = loss + (((cur[key] - tgt[key]) / offset_scale) ** 2).sum(-1).mean()
+    p_ref = torch.sigmoid(tgt["stage"])                # the stage's KL(ref || current): 0 at the start
+    loss = loss + (F.binary_cross_entropy_with_logits(cur["stage"], p_ref)
+                   - F.binary_cross_entropy_with_logits(tgt["stage"], p_ref))
+    if "lift_p" in cur:
+        on = obs["lift_on"]
+        lift = (((cur["lift_p"] - tgt["lift_p"]) / offset_scale) ** 2).sum(-1) \
+            + 100.0 * ((cur["lift_r6"] - tgt["lift_r6"]) ** 2).sum(-1)
+        loss = loss + (on * lift).sum() / on.sum().clamp(min=1.0)
+    return loss
+
+
+class DecisionPPO(PPO):
+    """PPO on a pointer head's two decisions (the gate, the candidate it opens on; the rest of
+    its command is deterministic, ``learning.teacher``): the ratio is
+    ``decision_log_prob``'s, and ``anchor_coef · anchor_loss`` toward ``ref`` replaces the BC
+    term. ``batch["obs"]`` holds the teacher's features and ``DECISION_KEYS``."""
+
+    def __init__(self, net, ref, config: PPOConfig | None = None, generator: torch.Generator | None = None):
+        super().__init__(net, config, generator)
+        if net.pointer_head is None:
+            raise ValueError("DecisionPPO needs a pointer-head teacher (config head='pointer')")
+        self.ref = ref.eval()
+        for p in self.ref.parameters():
+            p.requires_grad_(False)
+        self._entropy = 0.0
+
+    def policy_terms(self, obs: dict, batch: dict, idx) -> tuple:
+        cfg = self.cfg
+        logp, entropy, _ = decision_log_prob(self.net, obs, cfg.gate_temperature, cfg.pointer_temperature)
+        free = obs["gate_free"].sum().clamp(min=1.0)
+        self._entropy = float(entropy.detach().sum() / free)
+        return logp, entropy, {"anchor": (cfg.anchor_coef, anchor_loss(self.net, self.ref, obs))}
+
+    def spread(self) -> float:
+        """The decisions' mean entropy per free step of the last minibatch [nats]."""
+        return self._entropy

@@ -24,6 +24,13 @@ class PPOConfig:
     """``bc_coef`` is multiplied by this after every update."""
     critic_warmup: int = 2
     """Updates at the start that train the critic only (the BC actor has no critic yet)."""
+    gate_temperature: float = 2.0
+    pointer_temperature: float = 0.5
+    """Pointer head (``learning.ppo.DecisionPPO``): the temperatures of the gate's Bernoulli
+    and the candidate's softmax that its rollouts draw from."""
+    anchor_coef: float = 1.0
+    """Pointer head: weight of ``learning.ppo.anchor_loss`` (the deterministic outputs kept
+    near the fine-tuning's start)."""
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -92,7 +92,11 @@ fell with the DAgger iterations (6–10 after two), not with the head.
 ``pooling="mean"`` is the ablation without grasp attention: α uniform over the valid
 candidates (the same projections and head, no state conditioning). A separate critic MLP on
 the same inputs serves PPO; the action distribution is a diagonal Gaussian around ``u`` with a
-learned, state-independent log-std.
+learned, state-independent log-std. A pointer head's command is not such a mean (it goes
+through the candidate's frame, the stage and close rules): PPO fine-tunes its two decisions
+instead, the gate (Bernoulli of ``σ(gate / T_g)``) and the candidate it opens on (softmax of
+the attention logits over ``T_p``), with the rest anchored to the network it started from
+(``learning.ppo.DecisionPPO``; the rollouts draw them through ``TeacherPolicy.explore``).
 """
 
 from __future__ import annotations

@@ -582,8 +582,14 @@ def test_pointer_head_config_errors():
         TeacherNet(TeacherConfig(hidden=(8,), d=4, d_g=4, d_o=4)).pointer(_teacher_batch())
     from devigrasp.train import TrainConfig
 
-    with pytest.raises(ValueError, match="ppo.iterations to 0"):
-        TrainConfig.from_dict({"kind": "teacher", "model": {"head": "pointer"}, "ppo": {"iterations": 3}})
+    with pytest.raises(ValueError, match="not both"):
+        TrainConfig.from_dict({"kind": "teacher", "model": {"head": "pointer"}, "init_checkpoint": "t.pt"})
+    with pytest.raises(ValueError, match="temperature"):
+        TrainConfig.from_dict({"kind": "teacher", "ppo": {"iterations": 3, "gate_temperature": 0.0}})
+    from devigrasp.train import resolve_checkpoint
+
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_checkpoint("assets/models/no_such_teacher.pt")
 
 
 def test_pointer_teacher_checkpoint_round_trip(tmp_path):
