@@ -12,7 +12,12 @@ Teacher (``kind: teacher``)
     2. ``ppo``: PPO fine-tuning in ``devigrasp/DeViGrasp-v0`` with the env's documented reward
        (approach −0.5·d, lift increments, +1 per held step, +10 success, −0.02·‖Δa‖₁ action
        rate, −5 failure), a critic warm-up and a decaying BC term toward the oracle's labels on
-       the rollout states (``learning.ppo``).
+       the rollout states (``learning.ppo``). A pointer-head teacher's command is not a
+       Gaussian's mean: PPO then fine-tunes its two decisions, the gate and the candidate it
+       opens on, drawn by ``TeacherPolicy.explore``, with the rest of its outputs anchored to
+       the network PPO started from (``learning.ppo.DecisionPPO``; in ``log.csv`` ``loss`` is
+       then that anchor loss and ``std`` the decisions' entropy). ``init_checkpoint`` starts
+       from a trained checkpoint, e.g. the shipped teacher with ``dagger.iterations: 0``.
 Student (``kind: student``)
     ``dagger``: rollouts under the configured degradation (``difficult``), labelled by the
     teacher checkpoint (``labeler: teacher``) or the ``oracle`` (``labeler: oracle``), MSE on
@@ -92,6 +97,10 @@ class TrainConfig:
     labeler: str = "oracle"
     """Student: ``oracle`` or ``teacher`` (then ``teacher_checkpoint``)."""
     teacher_checkpoint: str | None = None
+    init_checkpoint: str | None = None
+    """Start from this checkpoint's weights and model config (``model`` must then be empty),
+    e.g. a shipped teacher to fine-tune with PPO alone (``dagger.iterations: 0``); a relative
+    path is taken from the working directory, else from the repository's root."""
     seed_offset: int = 10_000_000
     """Training episode seeds start here (the bench draws its own)."""
 
@@ -106,10 +115,11 @@ class TrainConfig:
             raise ValueError("the teacher is labelled by the oracle")
         if self.dagger.iterations < 0 or self.dagger.episodes < 1 or self.ppo.iterations < 0:
             raise ValueError("iterations must be >= 0 and episodes >= 1")
-        if self.kind == "teacher" and self.model.get("head") == "pointer" and self.ppo.iterations:
-            raise ValueError("PPO fine-tuning of a pointer-head teacher is not implemented (its "
-                             "command is not the Gaussian's mean the PPO loss differentiates): "
-                             "set ppo.iterations to 0")
+        if self.init_checkpoint and self.model:
+            raise ValueError("give the model either as 'model' or as 'init_checkpoint' (whose config it "
+                             "then is), not both")
+        if self.ppo.gate_temperature <= 0 or self.ppo.pointer_temperature <= 0:
+            raise ValueError("ppo.gate_temperature and ppo.pointer_temperature must be > 0")
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
@@ -127,6 +137,19 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def resolve_checkpoint(path) -> Path:
+    """A config's checkpoint path: as given if it exists (relative to the working directory),
+    else relative to the repository's root (``assets/models/...`` from anywhere)."""
+    from .paths import REPO_DIR
+
+    p = Path(path).expanduser()
+    if not p.exists() and not p.is_absolute() and (REPO_DIR / p).exists():
+        p = REPO_DIR / p
+    if not p.exists():
+        raise ValueError(f"checkpoint {path} does not exist (nor under {REPO_DIR})")
+    return p
 
 
 def load_config(path, kind: str) -> TrainConfig:
@@ -337,18 +360,19 @@ class Worker:
         return np.concatenate([p, R[:, 0], R[:, 1]]).astype(np.float32)
 
     # -- PPO rollouts -----------------------------------------------------------------------
-    def _env_reset(self):
+    def _env_reset(self, expert: bool = True):
         from learning.features import TeacherFeaturizer
 
         env = self._env
         if not hasattr(self, "_ppo_objects"):
             self._ppo_objects = graspable_objects(self.cfg.objects)
-            self._ppo_rng = np.random.default_rng([self.cfg.seed, self.id, 11])
+            self._ppo_rng = np.random.default_rng([self.cfg.seed, self.id, 11, *self._ppo_start])
         obj = self._ppo_objects[int(self._ppo_rng.integers(len(self._ppo_objects)))]
         env.reset(options={"object": obj})
         u = env.unwrapped
-        self._oracle = self._expert()
-        self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
+        if expert:
+            self._oracle = self._expert()
+            self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
         model = self.cfg.model or {}
         self._feat = TeacherFeaturizer(n_grasps=model.get("n_grasps", 64), max_steps=self.cfg.max_steps,
                                        table_face=model.get("table_face", False))
@@ -356,7 +380,10 @@ class Worker:
         self._ret = 0.0
         self._len = 0
 
-    def ppo_chunk(self, state: bytes, model_cfg: dict, T: int) -> dict:
+    def ppo_chunk(self, state: bytes, model_cfg: dict, T: int, start: int = 0) -> dict:
+        """``T`` env steps of the PPO rollout. ``start``: the update count when this worker's
+        first chunk was asked for; a resumed run's workers draw other episodes and decisions than
+        the run's first chunks did (0: the draws of a fresh run)."""
         import gymnasium as gym
         import torch
 
@@ -370,9 +397,13 @@ class Worker:
                                  objects=cfg.objects, max_steps=cfg.max_steps)
             u = self._env.unwrapped
             u.task.config = replace(u.task.config, render_views=False)  # the teacher reads no views
-            self._env.reset(seed=cfg.seed * 1000 + self.id + 1, options={"object": graspable_objects(cfg.objects)[0]})
+            self._ppo_start = [start] if start else []
+            self._env.reset(seed=cfg.seed * 1000 + self.id + 1 + 100_003 * start,
+                            options={"object": graspable_objects(cfg.objects)[0]})
             self._env_reset()
         net = self._net("teacher", model_cfg, state)
+        if net.pointer_head is not None:
+            return self._pointer_chunk(net, T)
         u = self._env.unwrapped
         keys = ("obs", "actions", "logp", "values", "rewards", "dones", "timeouts", "timeout_values", "labels")
         buf = {k: [] for k in keys}
@@ -400,6 +431,55 @@ class Worker:
             last_value = float(net.value(as_batch(self._feat(u.task_observation)))[0])
         out = {k: np.asarray(buf[k], np.float32) for k in keys if k != "obs"}
         out["obs"] = {k: np.stack([o[k] for o in buf["obs"]]).astype(np.float32) for k in buf["obs"][0]}
+        out["last_value"] = last_value
+        out["finished"] = finished
+        return out
+
+
+    def _pointer_chunk(self, net, T: int) -> dict:
+        """PPO rollout of a pointer-head teacher: ``TeacherPolicy`` draws the gate and the
+        candidate (``explore``), the rest of its command deterministic; no expert labels
+        (``learning.ppo.DecisionPPO`` anchors to the starting network instead)."""
+        import torch
+
+        from learning.policies import TeacherPolicy, as_batch
+        from learning.ppo import DECISION_KEYS, decision_log_prob
+
+        cfg, u = self.cfg, self._env.unwrapped
+        pol = getattr(self, "_ppo_policy", None)
+        if pol is None or pol.net is not net:
+            pol = self._ppo_policy = TeacherPolicy(net)
+            pol.explore = np.random.default_rng([cfg.seed, self.id, 13, *self._ppo_start])
+            pol.gate_temperature, pol.pointer_temperature = cfg.ppo.gate_temperature, cfg.ppo.pointer_temperature
+            pol.reset(u.task_observation, u.grasps, u.task.object_spec.size)
+        keys = ("logp", "values", "rewards", "dones", "timeouts", "timeout_values")
+        buf = {k: [] for k in keys}
+        obs_rows, finished = [], []
+        with torch.no_grad():
+            for _ in range(T):
+                a = pol.act(u.task_observation)
+                row = {k: pol.last_features[k] for k in ("f_o", "s", "e", "xi", "G", "G_mask")}
+                row.update({k: pol.last_decision[k] for k in DECISION_KEYS})
+                b = as_batch(row)
+                logp = float(decision_log_prob(net, b, pol.gate_temperature, pol.pointer_temperature)[0][0])
+                v = float(net.value(b)[0])
+                _, r, term, trunc, info = self._env.step(np.clip(a, -1.0, 1.0))
+                self._ret += r
+                self._len += 1
+                tv = 0.0
+                if trunc and not term:
+                    tv = float(net.value(as_batch(pol.featurizer(u.task_observation)))[0])
+                for k, x in zip(keys, (logp, v, r, float(term or trunc), float(trunc and not term), tv)):
+                    buf[k].append(x)
+                obs_rows.append(row)
+                if term or trunc:
+                    finished.append({"return": self._ret, "steps": self._len, "success": bool(info.get("success"))})
+                    self._env_reset(expert=False)
+                    pol.reset(u.task_observation, u.grasps, u.task.object_spec.size)
+            last_value = float(net.value(as_batch(pol.featurizer(u.task_observation)))[0])
+        out = {k: np.asarray(buf[k], np.float32) for k in keys}
+        out["obs"] = {k: np.stack([o[k] for o in obs_rows]) for k in obs_rows[0]}
+        out["obs"] = {k: (v if v.dtype.kind in "iu" else v.astype(np.float32)) for k, v in out["obs"].items()}
         out["last_value"] = last_value
         out["finished"] = finished
         return out
@@ -531,7 +611,7 @@ def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
         return None
     fig = Figure(figsize=(9, 3.4), dpi=100)
     FigureCanvasAgg(fig)
-    panels = [("loss", "BC / MSE loss", True), ("success_rate", "rollout SR (%)", False),
+    panels = [("loss", "BC / MSE loss (PPO: BC or anchor)", True), ("success_rate", "rollout SR (%)", False),
               ("mean_return", "PPO mean return", False)]
     for j, (key, title, logy) in enumerate(panels):
         ax = fig.add_subplot(1, 3, j + 1)
@@ -601,10 +681,13 @@ class Trainer:
             raise ValueError(f"{self.out} holds a run already: pass --resume to continue it, or another --out")
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        model_cfg = dict(cfg.model)
-        if cfg.kind == "teacher" and cfg.ppo.iterations:
-            model_cfg.setdefault("init_log_std", cfg.ppo.init_log_std)
-        self.net = ckpt.build(cfg.kind, model_cfg).to(device)
+        if cfg.init_checkpoint:
+            self.net = ckpt.load(resolve_checkpoint(cfg.init_checkpoint), cfg.kind)[0].to(device)
+        else:
+            model_cfg = dict(cfg.model)
+            if cfg.kind == "teacher" and cfg.ppo.iterations:
+                model_cfg.setdefault("init_log_std", cfg.ppo.init_log_std)
+            self.net = ckpt.build(cfg.kind, model_cfg).to(device)
         self.model_cfg = self.net.config.to_dict()
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.dagger.learning_rate)
         self.data = Aggregate(cfg.dagger.max_dataset_steps)
@@ -612,6 +695,7 @@ class Trainer:
                       "ppo_updates": 0, "bc_coef": cfg.ppo.bc_coef}
         if resume and state_json.exists():
             self._load_state()
+            self._extend_finished_run()
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         self.log = RunLog(self.out / "log.csv")
         self.group = WorkerGroup(cfg, workers)
@@ -642,6 +726,17 @@ class Trainer:
             self.data.extend(load_episodes(p))
         self.rng = np.random.default_rng([self.cfg.seed, self.state["iteration"], self.state["ppo_updates"]])
 
+    def _extend_finished_run(self) -> None:
+        """A finished run resumed with a config that asks for more (DAgger iterations before any
+        PPO update, or PPO updates) goes on from where it stopped."""
+        st, cfg = self.state, self.cfg
+        if st["phase"] != "done":
+            return
+        if st["iteration"] < cfg.dagger.iterations and st["ppo_updates"] == 0:
+            st["phase"] = "dagger"
+        elif cfg.kind == "teacher" and st["ppo_updates"] < cfg.ppo.iterations:
+            st["phase"] = "ppo"
+
     def _checkpoint(self, figures: dict) -> Path:
         from learning import checkpoint as ckpt
 
@@ -651,7 +746,7 @@ class Trainer:
                 "dataset_steps": self.data.n_steps, "wall_s": round(time.perf_counter() - self.t0, 1),
                 "figures": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                             for k, v in figures.items()},
-                "note": "rollout SR is measured during training (mixture rollouts while beta > 0); "
+                "note": "rollout SR is measured during training (mixture rollouts while beta > 0, exploring ones in PPO); "
                         "bench it with devigrasp bench for the real figure"}
         return ckpt.save(self.out / f"{self.cfg.kind}.pt", self.cfg.kind, self.net, meta)
 
@@ -738,16 +833,28 @@ class Trainer:
     def run_ppo(self) -> dict:
         import torch
 
-        from learning.ppo import PPO, gae
+        from learning.ppo import PPO, DecisionPPO, gae
 
         cfg, p = self.cfg, self.cfg.ppo
         pc = PPOConfig(**{k: getattr(p, k) for k in PPOConfig.__dataclass_fields__})  # drop train-only fields
-        self.ppo = PPO(self.net, pc, torch.Generator().manual_seed(cfg.seed))
+        gen = torch.Generator().manual_seed(cfg.seed)
+        pointer = self.net.config.head == "pointer"
+        if pointer:
+            # PPO on the pointer head's decisions, anchored to the network PPO started from
+            # (kept in ppo_ref.pt so that --resume anchors to the same one)
+            from learning import checkpoint as ckpt
+
+            ref_path = self.out / "ppo_ref.pt"
+            if not ref_path.exists():
+                ckpt.save(ref_path, "teacher", self.net, {"note": "the network PPO fine-tuning started from"})
+            self.ppo = DecisionPPO(self.net, ckpt.load(ref_path, "teacher")[0].to(self.device), pc, gen)
+        else:
+            self.ppo = PPO(self.net, pc, gen)
         self.ppo.updates = self.state["ppo_updates"]
         self.ppo.bc_coef = self.state["bc_coef"]
         if getattr(self, "_ppo_opt_state", None):
             self.ppo.opt.load_state_dict(self._ppo_opt_state)
-        if self.state["ppo_updates"] == 0:
+        if self.state["ppo_updates"] == 0 and not pointer:
             with torch.no_grad():
                 self.net.log_std.fill_(p.init_log_std)
         figures, recent = {}, []
@@ -757,7 +864,8 @@ class Trainer:
             t0 = time.perf_counter()
             state = _state_bytes(self.net)
             chunks = self.group.each("ppo_chunk", [{"state": state, "model_cfg": self.model_cfg,
-                                                    "T": p.steps_per_worker}] * self.group.n)
+                                                    "T": p.steps_per_worker,
+                                                    "start": self.state["ppo_updates"]}] * self.group.n)
             collect_s = time.perf_counter() - t0
             t1 = time.perf_counter()
 
@@ -772,9 +880,10 @@ class Trainer:
                 return torch.from_numpy(np.ascontiguousarray(a.reshape(T * E, *a.shape[2:]))).to(self.device)
 
             obs = {k: flat(np.stack([c["obs"][k] for c in chunks], axis=1)) for k in chunks[0]["obs"]}
-            batch = {"obs": obs, "actions": flat(cat("actions")), "logp": flat(cat("logp")),
-                     "values": flat(cat("values")), "advantages": flat(adv), "returns": flat(ret),
-                     "labels": flat(cat("labels"))}
+            batch = {"obs": obs, "logp": flat(cat("logp")), "values": flat(cat("values")),
+                     "advantages": flat(adv), "returns": flat(ret)}
+            if not pointer:
+                batch.update(actions=flat(cat("actions")), labels=flat(cat("labels")))
             self.net.train()
             stats = self.ppo.update(batch)
             self.net.eval()
@@ -790,7 +899,8 @@ class Trainer:
             self.log.row(time_s=time.perf_counter() - self.t0, phase="ppo", iteration=self.ppo.updates,
                          episodes=self.state["episodes"], env_steps=self.state["env_steps"], success_rate=sr,
                          mean_return=mret, mean_length=float(np.mean([f["steps"] for f in recent])) if recent else "",
-                         loss=stats.get("bc", float("nan")), value=stats["value"], surrogate=stats["surrogate"],
+                         loss=stats.get("bc", stats.get("anchor", float("nan"))), value=stats["value"],
+                         surrogate=stats["surrogate"],
                          bc=stats.get("bc", ""), approx_kl=stats["approx_kl"], std=stats["std"],
                          collect_s=collect_s, train_s=train_s, env_steps_per_s=T * E / collect_s,
                          samples_per_s=T * E * p.epochs / max(train_s, 1e-9))

@@ -59,13 +59,47 @@ def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
 def test_shipped_configs_load():
     from pathlib import Path
 
-    from devigrasp.train import load_config
+    from devigrasp.train import load_config, resolve_checkpoint
 
     paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "learning").glob("*.json"))
     assert len(paths) >= 4
     for p in paths:
         cfg = load_config(p, p.name.split("_")[0])
-        assert cfg.dagger.iterations >= 1
+        if cfg.init_checkpoint:  # fine-tunes a shipped checkpoint
+            assert resolve_checkpoint(cfg.init_checkpoint).exists() and cfg.ppo.iterations >= 1
+        else:
+            assert cfg.dagger.iterations >= 1
+
+
+def test_ppo_fine_tunes_the_shipped_pointer_teachers_decisions(tmp_path, monkeypatch):
+    """The shipped config's path (init_checkpoint, no DAgger, DecisionPPO) for two updates of
+    12 steps; the anchor starts at 0 and the checkpoint stays a pointer teacher the bench runs."""
+    from devigrasp.episode import get_task, make_policy, run_task_episode
+
+    monkeypatch.chdir(tmp_path)  # the shipped checkpoint is found from the repository's root
+    cfg = {"kind": "teacher", "max_steps": 8, "init_checkpoint": "assets/models/teacher_pointer_lift.pt",
+           "dagger": {"iterations": 0},
+           "ppo": {"iterations": 2, "steps_per_worker": 12, "critic_warmup": 1, "minibatches": 2}}
+    out = _train(tmp_path, "teacher", cfg, "ppo")
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    assert [r["phase"] for r in rows] == ["ppo", "ppo"] and rows[-1]["env_steps"] == "24"
+    assert float(rows[0]["loss"]) == 0.0, "the critic-only update leaves the actor where it started"
+    assert (out / "ppo_ref.pt").exists()
+    meta = json.loads((out / "teacher.json").read_text())
+    assert meta["config"]["head"] == "pointer" and meta["meta"]["ppo_updates"] == 2
+    task = get_task("flat", "none", "mug_classic_090", max_steps=3)
+    outcome = run_task_episode(task, make_policy("teacher", str(out / "teacher.pt")), seed=1, max_steps=3)
+    assert outcome.actions.shape == (3, 9)
+
+    # the finished run, resumed with more updates asked for, goes on from where it stopped
+    from devigrasp.cli import main
+
+    cfg["ppo"]["iterations"] = 3
+    (tmp_path / "ppo.json").write_text(json.dumps(cfg))
+    assert main(["train", "teacher", "--config", str(tmp_path / "ppo.json"), "--out", str(out), "--resume",
+                 "--no-progress"]) == 0
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    assert [r["iteration"] for r in rows] == ["1", "2", "3"] and rows[-1]["env_steps"] == "36"
 
 
 def test_dagger_rollout_records_the_learners_own_pointer_memory():
