@@ -268,7 +268,7 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
     (tmp_path / "teacher.pt").write_bytes(b"x")
     assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher.pt")}
     (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['teacher']}.pt").write_bytes(b"x")
-    assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher_pointer_lift.pt")}
+    assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher_pointer_lift_ppo.pt")}
     assert config(policies="teacher", checkpoints={"teacher": str(tmp_path / "teacher.pt")}).checkpoints \
         == {"teacher": str(tmp_path / "teacher.pt")}
 

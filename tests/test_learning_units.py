@@ -450,7 +450,7 @@ def test_importing_learning_does_not_import_torch():
 
 
 @pytest.mark.parametrize("name,kind", [("teacher", "teacher"), ("student", "student"), ("teacher_pointer", "teacher"),
-                                       ("teacher_pointer_lift", "teacher")])
+                                       ("teacher_pointer_lift", "teacher"), ("teacher_pointer_lift_ppo", "teacher")])
 def test_shipped_checkpoints_load_and_act(name, kind):
     """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
     its JSON names the command that made it, and it returns a bounded 9-D action."""
@@ -466,6 +466,10 @@ def test_shipped_checkpoints_load_and_act(name, kind):
         assert doc["config"]["head"] == "pointer" and "teacher_cpu_pointer.json" in doc["meta"]["command"]
     if name == "teacher_pointer_lift":
         assert doc["config"]["lift_head"] and "teacher_cpu_pointer_lift.json" in doc["meta"]["command"]
+    if name == "teacher_pointer_lift_ppo":  # PPO on the lift teacher's decisions, from its checkpoint
+        assert doc["config"]["lift_head"] and "teacher_cpu_pointer_lift_ppo.json" in doc["meta"]["command"]
+        assert doc["meta"]["train_config"]["init_checkpoint"] == "assets/models/teacher_pointer_lift.pt"
+        assert doc["meta"]["ppo_updates"] == doc["meta"]["train_config"]["ppo"]["iterations"] == 500
     P = np.eye(4)
     grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
     pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))

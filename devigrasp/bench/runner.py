@@ -100,11 +100,12 @@ def shipped_checkpoint(policy: str) -> Path | None:
     return path if path.is_file() else None
 
 
-DEFAULT_CHECKPOINTS = {"teacher": "teacher_pointer_lift"}
+DEFAULT_CHECKPOINTS = {"teacher": "teacher_pointer_lift_ppo"}
 """The shipped checkpoint a learned policy runs without ``--checkpoint``, where it is not the
-one named after the policy: the best measured of its kind (``assets/models/README.md``). The
-paper-head ``teacher.pt`` makes 0 % at level none; ``teacher_pointer_lift.pt`` 53.3 % (seeds 0–11,
-kernels pinned)."""
+one named after the policy: the best measured of its kind (``assets/models/README.md``). At
+level none, seeds 0–11, kernels pinned: the paper-head ``teacher.pt`` 0 %,
+``teacher_pointer_lift.pt`` 53.3 %, ``teacher_pointer_lift_ppo.pt`` (the same after PPO on its
+decisions) 67.5 %."""
 
 
 def default_checkpoint(policy: str) -> Path | None:
