@@ -166,8 +166,9 @@ def decision_log_prob(net, obs: dict, gate_temperature: float = 2.0, pointer_tem
         lp = logq.gather(1, k[:, None]).squeeze(1)
         q = logq.exp()
         ent = -(q * torch.nan_to_num(logq, neginf=0.0)).sum(-1)
-        logp = logp.index_put((free.nonzero().squeeze(1),), logp[free] + lp)
-        entropy = entropy.index_put((free.nonzero().squeeze(1),), entropy[free] + ent)
+        rows = (free.nonzero().squeeze(1),)
+        logp = logp.index_put(rows, logp[free] + lp)
+        entropy = entropy.index_put(rows, entropy[free] + ent)
     return logp, entropy, out
 
 
@@ -176,8 +177,9 @@ def anchor_loss(net, ref, obs: dict, offset_scale: float = 0.01) -> torch.Tensor
     (``ref``, the fine-tuning's start) on the rollout's states, at the candidate the hand was
     sent to: MSE of the direct command, of both offsets and of the lift target (in units of
     ``offset_scale`` [m], the lift's rotation columns ×10, as ``learning.dagger``'s losses),
-    of the gripper and base commands, and the KL of the stage's Bernoulli from the reference's. Decision
-    PPO moves the gate and the attention; this keeps the rest where behaviour cloning put it."""
+    of the gripper and base commands, and the KL of the stage's Bernoulli from the reference's.
+    Decision PPO moves the gate and the attention; this keeps the rest where behaviour cloning
+    put it."""
     index = torch.where(obs["k_free"] > 0.5, obs["k"], obs["gate_index"])
     anchor = obs["lift_anchor"]
     cur = net.pointer(obs, index=index, prev=obs["ptr_prev"], anchor=anchor)
