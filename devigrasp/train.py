@@ -360,7 +360,9 @@ class Worker:
         return np.concatenate([p, R[:, 0], R[:, 1]]).astype(np.float32)
 
     # -- PPO rollouts -----------------------------------------------------------------------
-    def _env_reset(self, expert: bool = True):
+    def _env_reset(self, model_cfg: dict, labels: bool = True):
+        """The next PPO episode; with ``labels`` (the Gaussian PPO) also the oracle that labels
+        it and the featurizer of the network's config ``model_cfg``."""
         from learning.features import TeacherFeaturizer
 
         env = self._env
@@ -370,13 +372,13 @@ class Worker:
         obj = self._ppo_objects[int(self._ppo_rng.integers(len(self._ppo_objects)))]
         env.reset(options={"object": obj})
         u = env.unwrapped
-        if expert:
+        if labels:
             self._oracle = self._expert()
             self._oracle.reset(u.task_observation, u.grasps, u.task.object_spec.size)
-        model = self.cfg.model or {}
-        self._feat = TeacherFeaturizer(n_grasps=model.get("n_grasps", 64), max_steps=self.cfg.max_steps,
-                                       table_face=model.get("table_face", False))
-        self._feat.reset(u.task_observation, u.grasps, u.task.object_spec.size, u.task_observation.object_category)
+            self._feat = TeacherFeaturizer(n_grasps=model_cfg.get("n_grasps", 64), max_steps=self.cfg.max_steps,
+                                           table_face=model_cfg.get("table_face", False))
+            self._feat.reset(u.task_observation, u.grasps, u.task.object_spec.size,
+                             u.task_observation.object_category)
         self._ret = 0.0
         self._len = 0
 
@@ -392,6 +394,8 @@ class Worker:
         from . import env as _env  # noqa: F401  (registers the id)
 
         cfg = self.cfg
+        net = self._net("teacher", model_cfg, state)
+        gaussian = net.pointer_head is None
         if self._env is None:
             self._env = gym.make("devigrasp/DeViGrasp-v0", terrain=cfg.terrain, level="none",
                                  objects=cfg.objects, max_steps=cfg.max_steps)
@@ -400,10 +404,9 @@ class Worker:
             self._ppo_start = [start] if start else []
             self._env.reset(seed=cfg.seed * 1000 + self.id + 1 + 100_003 * start,
                             options={"object": graspable_objects(cfg.objects)[0]})
-            self._env_reset()
-        net = self._net("teacher", model_cfg, state)
-        if net.pointer_head is not None:
-            return self._pointer_chunk(net, T)
+            self._env_reset(model_cfg, labels=gaussian)
+        if not gaussian:
+            return self._pointer_chunk(net, model_cfg, T)
         u = self._env.unwrapped
         keys = ("obs", "actions", "logp", "values", "rewards", "dones", "timeouts", "timeout_values", "labels")
         buf = {k: [] for k in keys}
@@ -427,7 +430,7 @@ class Worker:
                     buf[k].append(x)
                 if term or trunc:
                     finished.append({"return": self._ret, "steps": self._len, "success": bool(info.get("success"))})
-                    self._env_reset()
+                    self._env_reset(model_cfg)
             last_value = float(net.value(as_batch(self._feat(u.task_observation)))[0])
         out = {k: np.asarray(buf[k], np.float32) for k in keys if k != "obs"}
         out["obs"] = {k: np.stack([o[k] for o in buf["obs"]]).astype(np.float32) for k in buf["obs"][0]}
@@ -435,13 +438,13 @@ class Worker:
         out["finished"] = finished
         return out
 
-
-    def _pointer_chunk(self, net, T: int) -> dict:
+    def _pointer_chunk(self, net, model_cfg: dict, T: int) -> dict:
         """PPO rollout of a pointer-head teacher: ``TeacherPolicy`` draws the gate and the
         candidate (``explore``), the rest of its command deterministic; no expert labels
         (``learning.ppo.DecisionPPO`` anchors to the starting network instead)."""
         import torch
 
+        from learning.dagger import TEACHER_KEYS
         from learning.policies import TeacherPolicy, as_batch
         from learning.ppo import DECISION_KEYS, decision_log_prob
 
@@ -458,7 +461,7 @@ class Worker:
         with torch.no_grad():
             for _ in range(T):
                 a = pol.act(u.task_observation)
-                row = {k: pol.last_features[k] for k in ("f_o", "s", "e", "xi", "G", "G_mask")}
+                row = {k: pol.last_features[k] for k in TEACHER_KEYS}
                 row.update({k: pol.last_decision[k] for k in DECISION_KEYS})
                 b = as_batch(row)
                 logp = float(decision_log_prob(net, b, pol.gate_temperature, pol.pointer_temperature)[0][0])
@@ -474,12 +477,12 @@ class Worker:
                 obs_rows.append(row)
                 if term or trunc:
                     finished.append({"return": self._ret, "steps": self._len, "success": bool(info.get("success"))})
-                    self._env_reset(expert=False)
+                    self._env_reset(model_cfg, labels=False)
                     pol.reset(u.task_observation, u.grasps, u.task.object_spec.size)
             last_value = float(net.value(as_batch(pol.featurizer(u.task_observation)))[0])
         out = {k: np.asarray(buf[k], np.float32) for k in keys}
-        out["obs"] = {k: np.stack([o[k] for o in obs_rows]) for k in obs_rows[0]}
-        out["obs"] = {k: (v if v.dtype.kind in "iu" else v.astype(np.float32)) for k, v in out["obs"].items()}
+        stacked = {k: np.stack([o[k] for o in obs_rows]) for k in obs_rows[0]}
+        out["obs"] = {k: (v if v.dtype.kind in "iu" else v.astype(np.float32)) for k, v in stacked.items()}
         out["last_value"] = last_value
         out["finished"] = finished
         return out
