@@ -56,7 +56,13 @@ def make_policy(name: str, checkpoint: str | None = None):
             from .policies.estimated import EstimatedPosePolicy
 
             return EstimatedPosePolicy(lp.load_policy("teacher", checkpoint), name.partition("-")[2])
-        return lp.load_policy(name, checkpoint)
+        policy = lp.load_policy(name, checkpoint)
+        if getattr(policy, "needs_estimate", None):
+            # the pointer student points at candidates placed at an estimated object pose
+            from .policies.estimated import EstimatedPosePolicy
+
+            return EstimatedPosePolicy(policy, policy.needs_estimate, hold="always", name=policy.name)
+        return policy
     raise ValueError(f"unknown policy {name!r}; valid: {', '.join(CLASSICAL_ESTIMATORS)}, teacher, "
                      "teacher-<estimator>, student")
 

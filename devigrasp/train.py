@@ -51,6 +51,12 @@ import numpy as np
 from learning.ppo_config import PPOConfig
 
 KINDS = ("teacher", "student")
+LABELERS = ("oracle", "teacher", "thm")
+"""Who labels a DAgger rollout's states: the classical ``oracle`` (true object pose), a trained
+teacher (``teacher_checkpoint``), or the classical ``thm`` policy (pointer students only): it
+reads the same degraded views as the student, so its plan is made on an estimate like the
+student's own and its grasp, jaw opening and retries are ones the student can see the reason
+for."""
 
 
 # ------------------------------------------------------------------------------------ config
@@ -69,6 +75,9 @@ class DaggerSection:
     learning_rate: float = 1e-3
     max_dataset_steps: int | None = None
     """Cap on the aggregate (oldest episodes dropped); None keeps everything."""
+    lift_lookahead: int = 0
+    """The expert's lift labels name the waypoint this many past the one it moves toward
+    (``ClassicalConfig.lift_label_lookahead``)."""
 
 
 @dataclass(frozen=True)
@@ -95,29 +104,42 @@ class TrainConfig:
     dagger: DaggerSection = DaggerSection()
     ppo: PPOSection = PPOSection()
     labeler: str = "oracle"
-    """Student: ``oracle`` or ``teacher`` (then ``teacher_checkpoint``)."""
+    """``LABELERS``: ``oracle``, ``teacher`` (then ``teacher_checkpoint``) or, for a pointer
+    student, ``thm``."""
     teacher_checkpoint: str | None = None
     init_checkpoint: str | None = None
     """Start from this checkpoint's weights and model config (``model`` must then be empty),
     e.g. a shipped teacher to fine-tune with PPO alone (``dagger.iterations: 0``); a relative
     path is taken from the working directory, else from the repository's root."""
+    pointer_init: str | None = None
+    """Student: a pointer teacher checkpoint the pointer student's pointer part starts from
+    (``learning.student.init_pointer_from_teacher``); ``model.pointer`` may then be ``{}`` (it
+    becomes the teacher's config) or must match it. Resolved as ``init_checkpoint``."""
     seed_offset: int = 10_000_000
     """Training episode seeds start here (the bench draws its own)."""
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"unknown kind {self.kind!r}; valid: {', '.join(KINDS)}")
-        if self.labeler not in ("oracle", "teacher"):
-            raise ValueError(f"unknown labeler {self.labeler!r}; valid: oracle, teacher")
+        if self.labeler not in LABELERS:
+            raise ValueError(f"unknown labeler {self.labeler!r}; valid: {', '.join(LABELERS)}")
         if self.labeler == "teacher" and not self.teacher_checkpoint:
             raise ValueError("labeler 'teacher' needs teacher_checkpoint")
         if self.kind == "teacher" and self.labeler != "oracle":
             raise ValueError("the teacher is labelled by the oracle")
+        if self.labeler == "thm" and (self.kind != "student" or not (self.model.get("pointer") is not None
+                                                                    or self.pointer_init)):
+            raise ValueError("labeler 'thm' labels a pointer student (model.pointer) only")
         if self.dagger.iterations < 0 or self.dagger.episodes < 1 or self.ppo.iterations < 0:
             raise ValueError("iterations must be >= 0 and episodes >= 1")
         if self.init_checkpoint and self.model:
             raise ValueError("give the model either as 'model' or as 'init_checkpoint' (whose config it "
                              "then is), not both")
+        if self.pointer_init and (self.kind != "student" or self.init_checkpoint):
+            raise ValueError("pointer_init starts a new student's pointer part: it needs kind 'student' "
+                             "and no init_checkpoint")
+        if self.pointer_init and self.model.get("pointer") is None:
+            raise ValueError("pointer_init needs model.pointer ({} takes the teacher's config)")
         if self.ppo.gate_temperature <= 0 or self.ppo.pointer_temperature <= 0:
             raise ValueError("ppo.gate_temperature and ppo.pointer_temperature must be > 0")
 
@@ -232,10 +254,15 @@ class Worker:
             from learning.policies import TeacherPolicy
 
             return TeacherPolicy(self._teacher)
-        from .policies.classical import ClassicalConfig, ClassicalGraspPolicy
+        from .policies.classical import ClassicalGraspPolicy
 
-        # the oracle's lift follows the learner's goal (ClassicalConfig.follow_goal)
-        return ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True))
+        # the expert's lift follows the learner's goal (ClassicalConfig.follow_goal)
+        return ClassicalGraspPolicy(self.cfg.labeler, self._expert_config())
+
+    def _expert_config(self):
+        from .policies.classical import ClassicalConfig
+
+        return ClassicalConfig(follow_goal=True, lift_label_lookahead=self.cfg.dagger.lift_lookahead)
 
     # -- labelled episodes (BC / DAgger) ----------------------------------------------------
     def episode(self, seed: int, obj: str, beta: float, learner: bytes | None, model_cfg: dict) -> dict:
@@ -251,6 +278,8 @@ class Worker:
         from .world.objects import object_com
 
         cfg = self.cfg
+        if cfg.kind == "student" and model_cfg.get("pointer"):
+            return self._pointer_student_episode(seed, obj, beta, learner, model_cfg)
         t0 = time.perf_counter()
         task = get_task(cfg.terrain, cfg.level, obj, cfg.max_steps, render_views=cfg.kind == "student")
         obs = task.reset(seed, object_name=obj)
@@ -309,6 +338,111 @@ class Worker:
                  "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
                  "reason": None if success else (result.failure_reason or "timeout")}
         return {"episode": ep, "stats": stats}
+
+    def _pointer_student_episode(self, seed: int, obj: str, beta: float, learner: bytes | None,
+                                 model_cfg: dict) -> dict:
+        """``episode`` for a pointer student (``StudentConfig.pointer``). The learner runs at
+        every step behind ``EstimatedPosePolicy(hold="always")``, its command executed w.p.
+        1 − β: what it sees then does not depend on who drives, so its features are recorded
+        at every step (at β = 1 its weights are untrained and only its features serve). The
+        oracle's labels are named among the candidates at the estimate (``_estimated_label``);
+        ``est_on`` marks the steps with an estimate (before one, the estimator drives and
+        nothing is trained on the step)."""
+        import torch
+
+        from learning.features import candidate_pose, grasp_candidates, nearest_candidate
+        from learning.policies import PointerStudentPolicy
+
+        from .episode import get_task
+        from .grasps import grasps_for
+        from .policies.estimated import EstimatedPosePolicy
+        from .world.objects import object_com
+
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        task = get_task(cfg.terrain, cfg.level, obj, cfg.max_steps, render_views=True)
+        obs = task.reset(seed, object_name=obj)
+        grasps = grasps_for(task.object_spec)
+        size, com = task.object_spec.size, object_com(task.object_spec)
+        inner = PointerStudentPolicy(self._net("student", model_cfg, learner), max_steps=cfg.max_steps)
+        if cfg.labeler == "thm":
+            # the estimator labels: its plan is made on the very estimate the student sees
+            policy = EstimatedPosePolicy(inner, "thm", hold="always", config=self._expert_config())
+            expert = policy.estimator
+        else:
+            policy = EstimatedPosePolicy(inner, inner.needs_estimate, hold="always")
+            expert = self._expert()
+            expert.reset(obs, grasps, size, com=com)
+        policy.reset(obs, grasps, size, com=com)
+        n_grasps = inner.net.config.n_grasps
+        rng = np.random.default_rng([seed, 7])
+        steps, result, n_expert = [], None, 0
+        with torch.no_grad():
+            for _ in range(cfg.max_steps):
+                prev = np.asarray(inner.pointer_state, np.float32)
+                mine = np.asarray(policy.act(obs), np.float32)
+                f = {k: inner.last_student_features[k] for k in
+                     ("img", "held_age", "tokens", "token_valid", "token_tau", "s", "xi")}
+                tf = inner.last_features if policy.estimated else None
+                f["est_on"] = np.float32(tf is not None)
+                f["f_o"] = inner.featurizer.f_o
+                for k, shape in (("e", (9,)), ("txi", (11,)), ("G", (n_grasps, 14)), ("G_mask", (n_grasps,))):
+                    src = "xi" if k == "txi" else k
+                    f[k] = np.zeros(shape, np.float32) if tf is None else np.asarray(tf[src], np.float32)
+                if learner is not None:
+                    f["ptr_prev"] = prev
+                if cfg.labeler == "oracle" and learner is not None and inner.last_pointer is not None \
+                        and tf is not None:
+                    # the oracle takes the true-pose candidate nearest the learner's (estimated) one
+                    G_true, m_true = grasp_candidates(obs, grasps, n_grasps)
+                    j = nearest_candidate(G_true, m_true, candidate_pose(tf["G"][inner.last_pointer]))
+                    if j >= 0:
+                        expert.adopt(obs, j)
+                label = np.asarray(policy.estimator_command if cfg.labeler == "thm" else expert.act(obs),
+                                   np.float32)
+                f["label"] = label
+                f.update(self._estimated_label(obs, f, expert.grasp_aim, expert.grasp_targets))
+                f["ptr_free"] = self._free_label(obs, expert.hand_target)
+                f.update(self._lift_label(obs, expert.lift_aim))
+                a = label if (learner is None or rng.random() < beta) else mine
+                n_expert += int(a is label)
+                steps.append(f)
+                result = task.step(np.clip(a, -1.0, 1.0))
+                obs = result.observation
+                if result.terminated or result.truncated:
+                    break
+        ep = {k: np.stack([s[k] for s in steps]) for k in steps[0]}
+        success = bool(result is not None and result.success)
+        stats = {"success": success, "steps": len(steps), "object": obj, "seed": seed, "beta": beta,
+                 "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
+                 "reason": None if success else (result.failure_reason or "timeout"),
+                 "estimated_steps": int(ep["est_on"].sum())}
+        return {"episode": ep, "stats": stats}
+
+    @staticmethod
+    def _estimated_label(obs, f: dict, aim, targets) -> dict:
+        """The pointer labels (``_pointer_label``'s keys) of a pointer student: the candidate
+        at the estimate nearest the expert's grasp (``learning.features.nearest_candidate``;
+        −1 when none is within 0.6 rad of its rotation, or no estimate yet), both stages'
+        offsets of the expert's pre-grasp and grasp positions in that candidate's frame (the
+        student's hand keeps the candidate's rotation; the offsets absorb the estimate's
+        error where the views let the network see it)."""
+        from learning.features import candidate_frame, nearest_candidate
+
+        index, offset, stage = -1, np.zeros(3, np.float32), 0.0
+        pair, valid = np.zeros(6, np.float32), np.zeros(2, np.float32)
+        if aim is not None and targets is not None and f["est_on"] > 0.5:
+            T_ab_inv = np.linalg.inv(obs.arm_base_world)
+            T_pre, T_grasp = T_ab_inv @ targets[1], T_ab_inv @ targets[2]
+            k = nearest_candidate(f["G"], f["G_mask"], T_grasp)
+            if k >= 0:
+                R, p = candidate_frame(f["G"][k])
+                pair = np.concatenate([R.T @ (T_pre[:3, 3] - p), R.T @ (T_grasp[:3, 3] - p)]).astype(np.float32)
+                valid[:] = 1.0
+                index, stage = k, float(aim[2] == "grasp")
+                offset = pair[3:6] if stage else pair[0:3]
+        return {"ptr_index": np.int64(index), "ptr_offset": np.asarray(offset, np.float32),
+                "ptr_stage": np.float32(stage), "ptr_pair": pair, "ptr_pair_valid": valid}
 
     @staticmethod
     def _pointer_label(obs, f: dict, aim, targets=None) -> dict:
@@ -690,7 +824,16 @@ class Trainer:
             model_cfg = dict(cfg.model)
             if cfg.kind == "teacher" and cfg.ppo.iterations:
                 model_cfg.setdefault("init_log_std", cfg.ppo.init_log_std)
-            self.net = ckpt.build(cfg.kind, model_cfg).to(device)
+            teacher = None
+            if cfg.pointer_init:
+                teacher = ckpt.load(resolve_checkpoint(cfg.pointer_init), "teacher")[0]
+                model_cfg["pointer"] = {**teacher.config.to_dict(), **model_cfg["pointer"]}
+            self.net = ckpt.build(cfg.kind, model_cfg)
+            if teacher is not None:
+                from learning.student import init_pointer_from_teacher
+
+                init_pointer_from_teacher(self.net, teacher)
+            self.net = self.net.to(device)
         self.model_cfg = self.net.config.to_dict()
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.dagger.learning_rate)
         self.data = Aggregate(cfg.dagger.max_dataset_steps)
@@ -763,7 +906,7 @@ class Trainer:
         return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
 
     def run_dagger(self) -> dict:
-        from learning.dagger import beta_schedule, train_student, train_teacher_bc
+        from learning.dagger import beta_schedule, train_pointer_student, train_student, train_teacher_bc
 
         cfg, d = self.cfg, self.cfg.dagger
         objects = self._objects()
@@ -807,8 +950,9 @@ class Trainer:
                 losses = train_teacher_bc(self.net, self.data, self.opt, epochs=d.epochs, batch_size=d.batch,
                                           rng=self.rng, device=self.device, on_batch=on_batch)
             else:
-                losses = train_student(self.net, self.data, self.opt, epochs=d.epochs, batch_episodes=d.batch,
-                                       rng=self.rng, device=self.device, on_batch=on_batch)
+                fit = train_pointer_student if self.net.pointer_net is not None else train_student
+                losses = fit(self.net, self.data, self.opt, epochs=d.epochs, batch_episodes=d.batch,
+                             rng=self.rng, device=self.device, on_batch=on_batch)
             bar.close()
             self.net.eval()
             train_s = time.perf_counter() - t1

@@ -277,3 +277,56 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
             if on_batch is not None:
                 on_batch(losses[-1], len(idx))
     return losses
+
+
+POINTER_STUDENT_KEYS = ("f_o", "e", "txi", "G", "G_mask", "est_on")
+"""Per-step inputs of a pointer student's pointer part (``learning.student``,
+``StudentConfig.pointer``), beside its visual inputs (``STUDENT_KEYS``): the teacher's features
+at the *estimated* object pose (``txi``: the teacher's ξ there) and whether the step had an
+estimate (``est_on``; before a first one nothing is trained on the step)."""
+
+
+def train_pointer_student(net, data: Aggregate, opt, *, epochs: int = 1, batch_episodes: int = 8,
+                          rng: np.random.Generator, device="cpu", on_batch=None) -> list[float]:
+    """Sequence BC of a pointer student on whole episodes: the GRU runs over each episode from
+    a zero state, and at the steps with an estimate its outputs ``z`` feed the pointer part,
+    trained as a pointer teacher is (``train_teacher_bc``: MSE of the direct head's command on
+    the expert's, ``pointer_loss`` with both stages' offsets and the lift head's loss), after
+    the recorded ``prev`` (``previous_pointer``). The gradient reaches the visual memory
+    through ``z``."""
+    keys = STUDENT_KEYS + (net.image_key,) + POINTER_STUDENT_KEYS + POINTER_KEYS + POINTER_PAIR_KEYS + ("ptr_prev",)
+    lift = net.pointer_net.lift_head is not None
+    if lift:
+        keys = keys + LIFT_KEYS
+    need = [k for k in keys if k not in ("held", "ptr_prev")]
+    missing = sorted({k for e in data.episodes for k in need if k not in e})
+    if missing:
+        raise ValueError(f"the episodes lack {missing}: a pointer student needs episodes recorded for it "
+                         f"(devigrasp.train, a student config with 'pointer')")
+    pointer_keys = TEACHER_KEYS + ("label",) + POINTER_KEYS + POINTER_PAIR_KEYS + (LIFT_KEYS if lift else ())
+    losses = []
+    for _ in range(epochs):
+        order = rng.permutation(len(data.episodes))
+        for i in range(0, len(order), batch_episodes):
+            eps = [{**data.episodes[j], "ptr_prev": previous_pointer(data.episodes[j])}
+                   for j in order[i:i + batch_episodes]]
+            batch, valid = pad_episodes(eps, keys, device)
+            z, _ = net.recurrent(batch)
+            on = valid & (batch["est_on"] > 0.5)
+            if not on.any():
+                continue
+            flat = {k: batch["txi" if k == "xi" else k][on] for k in pointer_keys}
+            flat = {k: (v if k == "ptr_index" else v.float()) for k, v in flat.items()}
+            obs = {k: flat[k] for k in TEACHER_KEYS}
+            obs["z"] = z[on]
+            out = net.pointer_net.pointer(obs, index=flat["ptr_index"], prev=batch["ptr_prev"][on].float(),
+                                          anchor=flat["lift_anchor"] if lift else None)
+            loss = ((out["u"] - flat["label"]) ** 2).sum(-1).mean() + pointer_loss(out, flat)[0]
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            losses.append(loss.item())
+            if on_batch is not None:
+                on_batch(losses[-1], int(on.sum()))
+    return losses

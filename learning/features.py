@@ -141,6 +141,33 @@ def target_command(target_p: np.ndarray, target_R: np.ndarray, xi: np.ndarray,
     return np.clip(np.concatenate([dp, drpy]) / COMMAND_SCALE[:6], -1.0, 1.0)
 
 
+def nearest_candidate(G: np.ndarray, mask: np.ndarray, T_target: np.ndarray, max_angle: float = 0.6,
+                      metres_per_radian: float = 0.05) -> int:
+    """The valid row of ``G`` whose pose is nearest ``T_target`` (4, 4, the same frame):
+    least position distance + ``metres_per_radian`` × rotation angle, among the rows within
+    ``max_angle`` [rad] of its rotation; −1 when there is none. The pointer student's label:
+    the expert's grasp on the true pose named among the candidates at an estimated one."""
+    T = np.asarray(T_target, float)
+    best, best_cost = -1, math.inf
+    for i in np.flatnonzero(np.asarray(mask) > 0.5):
+        R, p = candidate_frame(G[i])
+        angle = rotation_angle(R, T[:3, :3])
+        if angle > max_angle:
+            continue
+        cost = float(np.linalg.norm(p - T[:3, 3])) + metres_per_radian * angle
+        if cost < best_cost:
+            best, best_cost = int(i), cost
+    return best
+
+
+def candidate_pose(g: np.ndarray) -> np.ndarray:
+    """(4, 4) the pose of candidate row ``g`` (``candidate_frame``)."""
+    R, p = candidate_frame(g)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return T
+
+
 def rotation_from_6d(r6: np.ndarray) -> np.ndarray:
     """Rotation matrix from two (not necessarily orthonormal) column vectors (Gram–Schmidt)."""
     a = np.asarray(r6[0:3], float)

@@ -133,9 +133,13 @@ class TeacherPolicy:
         self._open = None
         self.last_decision = None
 
+    def _features(self, obs) -> dict:
+        """The network's inputs of one step (the pointer student adds its ``z``)."""
+        return self.featurizer(obs)
+
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
-        f = self.last_features = self.featurizer(obs)
+        f = self.last_features = self._features(obs)
         if self.net.pointer_head is None:
             u, alpha = self.net(as_batch(f))
             self.last_alpha = alpha[0].numpy()
@@ -326,6 +330,50 @@ class StudentPolicy:
         return u[0].numpy().astype(np.float64)
 
 
+class PointerStudentPolicy(TeacherPolicy):
+    """The pointer student (``learning.student``, ``StudentConfig.pointer``): the student's
+    visual memory (THM/recovery features, CNN, TMA, GRU) and the teacher's pointer machinery
+    (``TeacherPolicy``'s candidate, stage, close and lift rules) over the candidates at an
+    *estimated* object pose. ``act(obs)`` expects ``obs`` with the estimate in place of the
+    object's pose and the table's height (``devigrasp.policies.estimated.EstimatedPosePolicy``
+    puts it there: ``needs_estimate`` names the estimator); ``observe(obs)`` advances the
+    visual memory alone, on the steps before a first estimate (the estimator's own command
+    drives them). The views are read from ``obs`` as they are (the estimate touches none)."""
+
+    needs_estimate = "thm"
+
+    def __init__(self, student, doc: dict | None = None, max_steps: int = 150):
+        super().__init__(student.pointer_net, doc)
+        self.student = student.eval()
+        self.name = f"student-{student.config.variant}"
+        self.student_featurizer = StudentFeaturizer(window=student.config.window, max_steps=max_steps)
+        self.h = None
+        self.last_student_features = None
+
+    def reset(self, obs, grasps, object_size, com=None) -> None:
+        super().reset(obs, grasps, object_size, com=com)
+        self.student_featurizer.reset()
+        self.h = None
+        self.last_student_features = None
+
+    @torch.no_grad()
+    def observe(self, obs) -> np.ndarray:
+        """One step of the visual memory; returns ``z`` (the GRU's output)."""
+        sf = self.last_student_features = self.student_featurizer(obs)
+        z, self.h = self.student.recurrent_step(as_batch(sf, keys=STUDENT_INPUTS), self.h)
+        self.last_features = None
+        return z[0].numpy()
+
+    def _features(self, obs) -> dict:
+        z = self.observe(obs)
+        f = self.featurizer(obs)
+        f["z"] = z
+        return f
+
+
+STUDENT_INPUTS = ("img", "held", "tokens", "token_valid", "token_tau", "s", "xi")
+
+
 def load_network(checkpoint, kind: str | None = None):
     """``(network, json doc)`` of a checkpoint, cached per file and mtime."""
     pt, _ = ckpt.paths(checkpoint)
@@ -350,6 +398,8 @@ def load_policy(name: str, checkpoint):
         if variant and variant != net.config.variant:
             raise ValueError(f"policy {name!r} but {Path(checkpoint).name} holds a "
                              f"student-{net.config.variant}")
+        if net.pointer_net is not None:
+            return PointerStudentPolicy(net, doc)
         return StudentPolicy(net, doc)
     raise ValueError(f"unknown learned policy {name!r}; valid: teacher, student, student-<variant> "
                      f"with variant in cnn, thm, tma")

@@ -23,6 +23,18 @@ GRU policy: ``x^S = [z_f, z_w, τ̂, s, ξ, m, γ]``, ``h_t = GRU(x^S, h_{t−1}
 - ``thm``  φ_v on the THM-held images, plus the memory and recovery tokens' features
   (descriptor, confidence, validity, age, freshness), no TMA;
 - ``tma``  THM + TMA: the full student above.
+
+``pointer`` (not in the paper; a ``learning.teacher.TeacherConfig`` dict): the GRU's output
+``h_t`` does not go to a direct head but into the teacher's pointer machinery, as the extra
+input ``z`` of a ``TeacherNet`` with the pointer head (``TeacherConfig.d_extra``): its grasp
+attention over the object's candidates placed at the *estimated* object pose (the classical
+``thm`` estimator's, from the degraded views; ``devigrasp.policies.estimated``), its pointer,
+lift and direct heads. Why: the direct head above regresses the 9-D command, and every model
+trained so (the paper-head teacher too) made 0 % on the bench: its hand was ~2 cm off where a
+grasp needs 5 mm. The pointer teacher's precision comes from the candidate set; the student's
+visual memory then has to correct the estimate's error, not to regress a pose. The pointer
+part can start from a trained pointer teacher (``init_pointer_from_teacher``: its weights,
+the columns that read ``z`` zero, so the untrained student is the teacher on the estimate).
 """
 
 from __future__ import annotations
@@ -33,7 +45,7 @@ import torch
 from torch import nn
 
 from .features import N_S, N_XI_STUDENT, TOKEN_DIM
-from .teacher import mlp
+from .teacher import TeacherConfig, TeacherNet, mlp
 
 VARIANTS = ("cnn", "thm", "tma")
 
@@ -52,16 +64,33 @@ class StudentConfig:
     hidden: int = 128
     """GRU width."""
     head: tuple = (128,)
+    pointer: dict | None = None
+    """``learning.teacher.TeacherConfig`` fields of the pointer part (module docstring); its
+    ``head`` is ``"pointer"`` and its ``d_extra`` the GRU's width (both set here). None: the
+    paper's direct head."""
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown student variant {self.variant!r}; valid: {', '.join(VARIANTS)}")
         if self.d_model % self.n_heads:
             raise ValueError("d_model must be a multiple of n_heads")
+        if self.pointer is not None:
+            if not isinstance(self.pointer, dict):
+                raise ValueError("pointer must be a dict of TeacherConfig fields or null")
+            self.pointer_config()  # validates the fields
+
+    def pointer_config(self) -> TeacherConfig | None:
+        """The ``TeacherConfig`` of the pointer part, or None."""
+        if self.pointer is None:
+            return None
+        d = {k: v for k, v in self.pointer.items() if k not in ("head", "d_extra")}
+        return TeacherConfig.from_dict({**d, "head": "pointer", "d_extra": self.hidden})
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["head"] = list(self.head)
+        if self.pointer is not None:
+            d["pointer"] = {k: v for k, v in self.pointer_config().to_dict().items() if k != "d_extra"}
         return d
 
     @classmethod
@@ -150,7 +179,9 @@ class StudentNet(nn.Module):
             self.tma = TemporalMemoryAttention(c.window, c.d_model, c.n_heads, c.n_layers)
             n_in += 3 + c.d_model + 4
         self.gru = nn.GRU(n_in, c.hidden, batch_first=True)
-        self.head = mlp([c.hidden, *c.head, 9], out_act=nn.Tanh)
+        pc = c.pointer_config()
+        self.pointer_net = TeacherNet(pc) if pc is not None else None
+        self.head = mlp([c.hidden, *c.head, 9], out_act=nn.Tanh) if pc is None else None
 
     @property
     def image_key(self) -> str:
@@ -176,9 +207,15 @@ class StudentNet(nn.Module):
             info = {"beta": beta.reshape(B, T, -1), "gamma": gamma.reshape(B, T, 4)}
         return torch.cat(parts, dim=-1), info
 
-    def forward(self, batch: dict, h0: torch.Tensor | None = None):
+    def recurrent(self, batch: dict, h0: torch.Tensor | None = None):
+        """``(h_t (B, T, hidden), h_T)``: the GRU's outputs over a batch of sequences."""
         x, _ = self.encode(batch)
-        y, h = self.gru(x, h0)
+        return self.gru(x, h0)
+
+    def forward(self, batch: dict, h0: torch.Tensor | None = None):
+        if self.head is None:
+            raise ValueError("a pointer student has no direct head: run recurrent(), then pointer_net.pointer()")
+        y, h = self.recurrent(batch, h0)
         return self.head(y), h
 
     def initial_state(self, batch_size: int = 1) -> torch.Tensor:
@@ -193,3 +230,37 @@ class StudentNet(nn.Module):
             h = h * (~reset.bool()).float().view(1, -1, 1)
         u, h = self({k: v.unsqueeze(1) for k, v in batch.items()}, h)
         return u[:, 0], h
+
+    def recurrent_step(self, batch: dict, h: torch.Tensor | None):
+        """One step of ``recurrent`` for B streams: ``(h_t (B, hidden), h)``."""
+        y, h = self.recurrent({k: v.unsqueeze(1) for k, v in batch.items()}, h)
+        return y[:, 0], h
+
+
+def init_pointer_from_teacher(student: StudentNet, teacher: TeacherNet) -> None:
+    """Copy a trained pointer teacher's weights into a pointer student's ``pointer_net``: every
+    tensor of the same shape as is; every linear layer that reads the state gets the teacher's
+    columns around zero columns for ``z`` (the state is ``[φ_o, s, e, ξ, z]`` followed, in the
+    heads, by what the teacher read after its state), so the untrained student acts as the
+    teacher would on the same (estimated) candidates. Raises ``ValueError`` when the two
+    pointer configs differ in anything but ``d_extra``."""
+    net = student.pointer_net
+    if net is None:
+        raise ValueError("this student has no pointer part (StudentConfig.pointer is null)")
+    a = {k: v for k, v in net.config.to_dict().items() if k not in ("d_extra", "init_log_std")}
+    b = {k: v for k, v in teacher.config.to_dict().items() if k not in ("d_extra", "init_log_std")}
+    if a != b or teacher.config.d_extra:
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise ValueError(f"the teacher's config differs from the student's pointer config in {diff or ['d_extra']}")
+    d_old, extra = teacher.d_state, net.config.d_extra
+    src = teacher.state_dict()
+    out = {}
+    for k, v in net.state_dict().items():
+        w = src[k]
+        if w.shape == v.shape:
+            out[k] = w.clone()
+        elif w.dim() == 2 and v.shape[0] == w.shape[0] and v.shape[1] == w.shape[1] + extra:
+            out[k] = torch.cat([w[:, :d_old], torch.zeros(w.shape[0], extra, dtype=w.dtype), w[:, d_old:]], dim=1)
+        else:
+            raise ValueError(f"cannot map the teacher's {k} {tuple(w.shape)} onto {tuple(v.shape)}")
+    net.load_state_dict(out)

@@ -157,6 +157,11 @@ class TeacherConfig:
     (``learning.features.table_face_distance``, privileged), on which the classical expert
     stops its approach."""
 
+    d_extra: int = 0
+    """Width of an extra per-step input ``z`` appended to the state ``[φ_o(f_o), s, e, ξ]``
+    (0: none). The pointer student (``learning.student``, ``StudentConfig.pointer``) feeds its
+    GRU's output here: the attention's query and every head then also read the visual memory."""
+
     def __post_init__(self):
         if self.pooling not in ("attention", "mean"):
             raise ValueError(f"unknown pooling {self.pooling!r}; valid: attention, mean")
@@ -172,6 +177,8 @@ class TeacherConfig:
             raise ValueError("lift_head needs head='pointer'")
         if self.head == "pointer" and self.pooling != "attention":
             raise ValueError("head='pointer' points with the grasp attention: it needs pooling='attention'")
+        if self.d_extra < 0:
+            raise ValueError("d_extra must be >= 0")
         if min(self.d, self.d_g, self.d_o) < 1 or not self.hidden:
             raise ValueError("widths must be >= 1 and hidden non-empty")
 
@@ -271,7 +278,7 @@ class TeacherNet(nn.Module):
         super().__init__()
         c = self.config = config or TeacherConfig()
         self.phi_o = mlp([N_FO, c.d_o, c.d_o])
-        d_state = c.d_o + N_S + N_E + N_XI_TEACHER + int(c.table_face)
+        d_state = self.d_state = c.d_o + N_S + N_E + N_XI_TEACHER + int(c.table_face) + c.d_extra
         self.attention = GraspAttention(d_state, N_G, c.d, c.d_g, c.pooling)
         self.head = mlp([d_state + c.d_g, *c.hidden, 9], out_act=nn.Tanh)
         self.pointer_head = (mlp([d_state + c.d_g + N_G + N_HAND + 2, *c.hidden, 11])
@@ -283,7 +290,10 @@ class TeacherNet(nn.Module):
         self.log_std = nn.Parameter(torch.full((9,), float(c.init_log_std)))
 
     def _state(self, obs: dict) -> torch.Tensor:
-        return torch.cat([self.phi_o(obs["f_o"]), obs["s"], obs["e"], obs["xi"]], dim=-1)
+        parts = [self.phi_o(obs["f_o"]), obs["s"], obs["e"], obs["xi"]]
+        if self.config.d_extra:
+            parts.append(obs["z"])
+        return torch.cat(parts, dim=-1)
 
     def forward(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """``(u (B, 9) in [-1, 1], α (B, N))``."""

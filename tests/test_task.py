@@ -341,6 +341,15 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     own._lift_path = pol._lift_path
     own.act(replace(held, ee_goal=goal))
     assert own._lift_index <= 1
+    # lift labels with a lookahead name the waypoint k past the one moved toward, the last at most
+    ahead = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True, lift_label_lookahead=3))
+    ahead.reset(obs, grasps, task.object_spec.size)
+    path = pol._lift_path
+    ahead.phase, ahead._plan, ahead._lift_path, ahead._aim = Phase.LIFT, pol._plan, path, path[0]
+    ahead._lift_index = 0
+    assert ahead.lift_aim[1] is path[min(3, len(path) - 1)] and ahead.lift_aim[0] is pol._plan[1]
+    ahead._lift_index = len(path) - 2
+    assert ahead.lift_aim[1] is path[-1]
 
 
 def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candidate(task):

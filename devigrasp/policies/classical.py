@@ -188,6 +188,12 @@ class ClassicalConfig:
     waypoint nearest the accumulated goal, which a learner may have moved ahead of the path.
     Off for the classical policy itself: skipping ahead by position dropped the path's
     rotations and tilted the robot with a screwdriver (held-out seeds, oracle)."""
+    lift_label_lookahead: int = 0
+    """DAgger labelling: ``lift_aim`` names the lift waypoint this many past the one the
+    policy moves toward (the last one at most); the policy's own command is unchanged. A lift
+    head trained on the waypoint being moved to learned a target ~1 mm ahead of the goal
+    where a learner's lift left the path (the pointer student's lifts crawled at 1–2 mm a
+    step and timed out with the object in its jaws, fourteenth session)."""
     in_hand_distance: float = 0.06
     """[m] the hand (the EE frame) nearer the object's bounding box than this while the
     gripper holds something: the object is in the jaws (``_in_hand``; measured in oracle
@@ -850,6 +856,9 @@ class ClassicalGraspPolicy:
         (``learning.teacher``, ``lift_head``)."""
         if self.phase not in (Phase.LIFT, Phase.HOLD) or self._aim is None or self._plan is None:
             return None
+        k = self.cfg.lift_label_lookahead
+        if k and self.phase == Phase.LIFT and self._lift_path:
+            return self._plan[1], self._lift_path[min(self._lift_index + k, len(self._lift_path) - 1)]
         return self._plan[1], self._aim
 
     @property

@@ -26,6 +26,12 @@ Two rules, both the classical policy's own:
   policy's own command drives (it stops, looks, and backs off to bring a target into view).
   ``classical_steps`` counts those steps.
 
+The pointer student (``learning.policies.PointerStudentPolicy``, ``devigrasp bench --policy
+student`` with a pointer checkpoint) runs behind the same wrapper with ``hold="always"``: the
+estimate is held until it moves 3 cm whatever the hand does, so that the candidates it sees do
+not depend on who drives (its DAgger rollouts record them while the expert drives). Before a
+first estimate its visual memory still sees every step (``observe``).
+
 The teacher runs with ``hold_open``: its jaws stay as open as at the pre-grasp until its close
 rule shuts them. Its own command closes them gradually on the way in, and on an estimate a
 centimetre off that landed a jaw on a ball's top (seed 0, level difficult: 1 of 10 episodes
@@ -48,17 +54,29 @@ class EstimatedPosePolicy:
     wraps; ``inner`` is a ``learning.policies.TeacherPolicy`` (anything with ``reset``,
     ``act`` and an ``engaged`` flag: the hand committed to a candidate or the jaws latched)."""
 
-    def __init__(self, inner, estimator: str = "thm", urdf_path=None):
+    HOLDS = ("engaged", "always")
+
+    def __init__(self, inner, estimator: str = "thm", urdf_path=None, hold: str = "engaged", name=None,
+                 config=None):
         if estimator not in ESTIMATED_TEACHER_ESTIMATORS:
-            raise ValueError(f"unknown estimator {estimator!r} for a teacher on estimated poses; "
+            raise ValueError(f"unknown estimator {estimator!r} for a policy on estimated poses; "
                              f"valid: {', '.join(ESTIMATED_TEACHER_ESTIMATORS)}")
+        if hold not in self.HOLDS:
+            raise ValueError(f"unknown hold {hold!r}; valid: {', '.join(self.HOLDS)}")
         self.inner = inner
         if hasattr(inner, "hold_open"):
             inner.hold_open = True
-        self.estimator = ClassicalGraspPolicy(estimator, urdf_path=urdf_path)
-        self.name = self.estimator_name = f"teacher-{estimator}"
+        self.estimator = ClassicalGraspPolicy(estimator, config, urdf_path=urdf_path)
+        self.hold = hold
+        self.estimator_name = f"teacher-{estimator}"
+        self.name = name or self.estimator_name
         self.held = None
         self.classical_steps = 0
+        self.estimated = False
+        """The last ``act`` ran the inner policy on an estimate (False: the estimator's own
+        command drove, no estimate yet)."""
+        self.estimator_command = None
+        """The classical policy's command of the last ``act`` (a DAgger label, ``labeler: thm``)."""
 
     @property
     def log(self) -> list[str]:
@@ -73,21 +91,25 @@ class EstimatedPosePolicy:
         self.estimator.reset(obs, grasps, object_size, com=com)
         self.held = None
         self.classical_steps = 0
+        self.estimated = False
 
     def act(self, obs) -> np.ndarray:
-        a = self.estimator.act(obs)
+        a = self.estimator_command = self.estimator.act(obs)
         T = self.estimator.object_world
+        self.estimated = T is not None
         if T is None:
             self.classical_steps += 1
+            if hasattr(self.inner, "observe"):
+                self.inner.observe(obs)
             return a
         held = self.held
-        if held is None or not self.inner.engaged \
-                or np.linalg.norm(T[:3, 3] - held[:3, 3]) > self.estimator.cfg.replan_distance:
+        free = self.hold == "engaged" and not self.inner.engaged
+        if held is None or free or np.linalg.norm(T[:3, 3] - held[:3, 3]) > self.estimator.cfg.replan_distance:
             self.held = held = np.array(T, float)
-        return self.inner.act(_with_pose(obs, held))
+        return self.inner.act(with_pose(obs, held))
 
 
-def _with_pose(obs, T_world_object: np.ndarray):
+def with_pose(obs, T_world_object: np.ndarray):
     """``obs`` with the object's pose and the table's height (its base) replaced, and the
     table's privileged front face (``TeacherConfig.table_face``) unknown."""
     changes = {"object_pose_world": T_world_object, "table_height": float(T_world_object[2, 3]),
