@@ -332,11 +332,19 @@ class Worker:
                 obs = result.observation
                 if result.terminated or result.truncated:
                     break
+        return self._labelled(steps, result, obj=obj, seed=seed, beta=beta, n_expert=n_expert, t0=t0)
+
+    @staticmethod
+    def _labelled(steps: list, result, *, obj, seed, beta, n_expert, t0) -> dict:
+        """``{"episode": per-key stacked steps (no "held": rebuilt from the images), "stats"}``
+        of a labelled episode."""
         ep = {k: np.stack([s[k] for s in steps]) for k in steps[0] if k != "held"}
         success = bool(result is not None and result.success)
         stats = {"success": success, "steps": len(steps), "object": obj, "seed": seed, "beta": beta,
                  "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
                  "reason": None if success else (result.failure_reason or "timeout")}
+        if "est_on" in ep:
+            stats["estimated_steps"] = int(ep["est_on"].sum())
         return {"episode": ep, "stats": stats}
 
     def _pointer_student_episode(self, seed: int, obj: str, beta: float, learner: bytes | None,
@@ -411,13 +419,7 @@ class Worker:
                 obs = result.observation
                 if result.terminated or result.truncated:
                     break
-        ep = {k: np.stack([s[k] for s in steps]) for k in steps[0]}
-        success = bool(result is not None and result.success)
-        stats = {"success": success, "steps": len(steps), "object": obj, "seed": seed, "beta": beta,
-                 "expert_fraction": n_expert / max(1, len(steps)), "wall_s": time.perf_counter() - t0,
-                 "reason": None if success else (result.failure_reason or "timeout"),
-                 "estimated_steps": int(ep["est_on"].sum())}
-        return {"episode": ep, "stats": stats}
+        return self._labelled(steps, result, obj=obj, seed=seed, beta=beta, n_expert=n_expert, t0=t0)
 
     @staticmethod
     def _estimated_label(obs, f: dict, aim, targets) -> dict:

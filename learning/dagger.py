@@ -103,6 +103,18 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) ->
     return (err * valid).sum() / valid.sum().clamp(min=1)
 
 
+def _step(net, opt, loss: torch.Tensor, losses: list, on_batch, n: int) -> None:
+    """One gradient step of a BC loop (gradient norm clipped at 1); records the loss and
+    reports it with the batch's sample count ``n``."""
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+    opt.step()
+    losses.append(loss.item())
+    if on_batch is not None:
+        on_batch(losses[-1], n)
+
+
 STUDENT_KEYS = ("tokens", "token_valid", "token_tau", "s", "xi", "label")
 
 
@@ -117,14 +129,7 @@ def train_student(net, data: Aggregate, opt, *, epochs: int = 1, batch_episodes:
             eps = [data.episodes[j] for j in order[i:i + batch_episodes]]
             batch, valid = pad_episodes(eps, keys, device)
             u, _ = net(batch)
-            loss = masked_mse(u, batch["label"], valid)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-            losses.append(loss.item())
-            if on_batch is not None:
-                on_batch(losses[-1], int(valid.sum()))
+            _step(net, opt, masked_mse(u, batch["label"], valid), losses, on_batch, int(valid.sum()))
     return losses
 
 
@@ -269,13 +274,7 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
             loss = ((u - batch["label"]) ** 2).sum(-1).mean()
             if pointer:
                 loss = loss + pointer_loss(out, batch)[0]
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-            losses.append(loss.item())
-            if on_batch is not None:
-                on_batch(losses[-1], len(idx))
+            _step(net, opt, loss, losses, on_batch, len(idx))
     return losses
 
 
@@ -322,11 +321,5 @@ def train_pointer_student(net, data: Aggregate, opt, *, epochs: int = 1, batch_e
             out = net.pointer_net.pointer(obs, index=flat["ptr_index"], prev=batch["ptr_prev"][on].float(),
                                           anchor=flat["lift_anchor"] if lift else None)
             loss = ((out["u"] - flat["label"]) ** 2).sum(-1).mean() + pointer_loss(out, flat)[0]
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-            losses.append(loss.item())
-            if on_batch is not None:
-                on_batch(losses[-1], int(on.sum()))
+            _step(net, opt, loss, losses, on_batch, int(on.sum()))
     return losses
