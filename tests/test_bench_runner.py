@@ -262,7 +262,9 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
     (tmp_path / "student.pt").write_bytes(b"x")
     cfg = config(policies="thm,student")
     assert cfg.checkpoints == {"student": str(tmp_path / "student.pt")}
-    with pytest.raises(BenchConfigError, match="shipped checkpoints in .*: student"):
+    (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['student']}.pt").write_bytes(b"x")
+    assert config(policies="student").checkpoints == {"student": str(tmp_path / "student_pointer.pt")}
+    with pytest.raises(BenchConfigError, match="shipped checkpoints in .*: student, student_pointer"):
         config(policies="teacher")
     # the teacher's default is the best measured one, not the paper-head file named after it
     (tmp_path / "teacher.pt").write_bytes(b"x")

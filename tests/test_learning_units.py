@@ -450,7 +450,8 @@ def test_importing_learning_does_not_import_torch():
 
 
 @pytest.mark.parametrize("name,kind", [("teacher", "teacher"), ("student", "student"), ("teacher_pointer", "teacher"),
-                                       ("teacher_pointer_lift", "teacher"), ("teacher_pointer_lift_ppo", "teacher")])
+                                       ("teacher_pointer_lift", "teacher"), ("teacher_pointer_lift_ppo", "teacher"),
+                                       ("student_pointer", "student")])
 def test_shipped_checkpoints_load_and_act(name, kind):
     """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
     its JSON names the command that made it, and it returns a bounded 9-D action."""
@@ -470,6 +471,10 @@ def test_shipped_checkpoints_load_and_act(name, kind):
         assert doc["config"]["lift_head"] and "teacher_cpu_pointer_lift_ppo.json" in doc["meta"]["command"]
         assert doc["meta"]["train_config"]["init_checkpoint"] == "assets/models/teacher_pointer_lift.pt"
         assert doc["meta"]["ppo_updates"] == doc["meta"]["train_config"]["ppo"]["iterations"] == 500
+    if name == "student_pointer":  # the pointer student, labelled by the classical thm policy
+        assert doc["config"]["pointer"]["lift_head"] and "student_cpu_pointer_thm.json" in doc["meta"]["command"]
+        assert doc["meta"]["train_config"]["labeler"] == "thm"
+        assert doc["meta"]["train_config"]["pointer_init"] == "assets/models/teacher_pointer_lift_ppo.pt"
     P = np.eye(4)
     grasps = SimpleNamespace(poses=P[None], widths=np.array([0.04]), scores=np.array([0.7]))
     pol.reset(_dummy_obs(0), grasps, (0.1, 0.1, 0.1))

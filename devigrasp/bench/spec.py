@@ -46,7 +46,8 @@ CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm")
 LEARNED_POLICIES = ("teacher", "student")
 """Learned policies; ``student-<variant>`` names the student's ablation variants and
 ``teacher-<estimator>`` (``raw``, ``ema``, ``kalman``, ``thm``) the teacher on that classical
-estimator's object pose (``devigrasp.policies.estimated``)."""
+estimator's object pose (``devigrasp.policies.estimated``). A pointer student's checkpoint
+(``learning.student``, ``StudentConfig.pointer``) runs behind the ``thm`` estimator the same way."""
 
 OBJECT_SETS = ("seen", "unseen")
 OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
