@@ -325,14 +325,21 @@ class Worker:
                     f.update(self._pointer_label(obs, f, expert.grasp_aim, getattr(expert, "grasp_targets", None)))
                     f["ptr_free"] = self._free_label(obs, expert.hand_target)
                     f.update(self._lift_label(obs, getattr(expert, "lift_aim", None)))
-                a = label if mine is None or rng.random() < beta else mine
-                n_expert += int(a is label)
-                steps.append(f)
-                result = task.step(np.clip(a, -1.0, 1.0))
+                result, by_expert = self._mixed_step(task, steps, f, label, mine, beta, rng)
+                n_expert += by_expert
                 obs = result.observation
                 if result.terminated or result.truncated:
                     break
         return self._labelled(steps, result, obj=obj, seed=seed, beta=beta, n_expert=n_expert, t0=t0)
+
+    @staticmethod
+    def _mixed_step(task, steps: list, f: dict, label: np.ndarray, mine, beta: float, rng) -> tuple:
+        """Record step ``f`` and execute the expert's ``label`` w.p. ``beta`` (always when the
+        learner's command ``mine`` is None, without drawing), else ``mine``. Returns the task's
+        step result and whether the expert's command ran."""
+        a = label if mine is None or rng.random() < beta else mine
+        steps.append(f)
+        return task.step(np.clip(a, -1.0, 1.0)), a is label
 
     @staticmethod
     def _labelled(steps: list, result, *, obj, seed, beta, n_expert, t0) -> dict:
@@ -358,7 +365,7 @@ class Worker:
         nothing is trained on the step)."""
         import torch
 
-        from learning.features import candidate_pose, grasp_candidates, nearest_candidate
+        from learning.features import N_E, N_G, N_XI_TEACHER, candidate_pose, grasp_candidates, nearest_candidate
         from learning.policies import PointerStudentPolicy
 
         from .episode import get_task
@@ -383,6 +390,7 @@ class Worker:
             expert.reset(obs, grasps, size, com=com)
         policy.reset(obs, grasps, size, com=com)
         n_grasps = inner.net.config.n_grasps
+        n_xi = N_XI_TEACHER + int(inner.net.config.table_face)
         rng = np.random.default_rng([seed, 7])
         steps, result, n_expert = [], None, 0
         with torch.no_grad():
@@ -394,7 +402,7 @@ class Worker:
                 tf = inner.last_features if policy.estimated else None
                 f["est_on"] = np.float32(tf is not None)
                 f["f_o"] = inner.featurizer.f_o
-                for k, shape in (("e", (9,)), ("txi", (11,)), ("G", (n_grasps, 14)), ("G_mask", (n_grasps,))):
+                for k, shape in (("e", (N_E,)), ("txi", (n_xi,)), ("G", (n_grasps, N_G)), ("G_mask", (n_grasps,))):
                     src = "xi" if k == "txi" else k
                     f[k] = np.zeros(shape, np.float32) if tf is None else np.asarray(tf[src], np.float32)
                 if learner is not None:
@@ -412,10 +420,9 @@ class Worker:
                 f.update(self._estimated_label(obs, f, expert.grasp_aim, expert.grasp_targets))
                 f["ptr_free"] = self._free_label(obs, expert.hand_target)
                 f.update(self._lift_label(obs, expert.lift_aim))
-                a = label if (learner is None or rng.random() < beta) else mine
-                n_expert += int(a is label)
-                steps.append(f)
-                result = task.step(np.clip(a, -1.0, 1.0))
+                result, by_expert = self._mixed_step(task, steps, f, label, None if learner is None else mine,
+                                                     beta, rng)
+                n_expert += by_expert
                 obs = result.observation
                 if result.terminated or result.truncated:
                     break
