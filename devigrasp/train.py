@@ -51,12 +51,14 @@ import numpy as np
 from learning.ppo_config import PPOConfig
 
 KINDS = ("teacher", "student")
-LABELERS = ("oracle", "teacher", "thm")
+ESTIMATOR_LABELERS = ("raw", "ema", "kalman", "thm")
+LABELERS = ("oracle", "teacher") + ESTIMATOR_LABELERS
 """Who labels a DAgger rollout's states: the classical ``oracle`` (true object pose), a trained
-teacher (``teacher_checkpoint``), or the classical ``thm`` policy (pointer students only): it
-reads the same degraded views as the student, so its plan is made on an estimate like the
-student's own and its grasp, jaw opening and retries are ones the student can see the reason
-for."""
+teacher (``teacher_checkpoint``), or a classical estimator's policy (``ESTIMATOR_LABELERS``,
+pointer students only, whose ``model.estimator`` it must be: it is filled in when absent). The
+last reads the same degraded views as the student, so its plan is made on the very estimate the
+student's candidates sit at, and its grasp, jaw opening and retries are ones the student can
+see the reason for."""
 
 
 # ------------------------------------------------------------------------------------ config
@@ -105,7 +107,7 @@ class TrainConfig:
     ppo: PPOSection = PPOSection()
     labeler: str = "oracle"
     """``LABELERS``: ``oracle``, ``teacher`` (then ``teacher_checkpoint``) or, for a pointer
-    student, ``thm``."""
+    student, its estimator's classical policy (``thm``, ``raw``, ...)."""
     teacher_checkpoint: str | None = None
     init_checkpoint: str | None = None
     """Start from this checkpoint's weights and model config (``model`` must then be empty),
@@ -127,9 +129,13 @@ class TrainConfig:
             raise ValueError("labeler 'teacher' needs teacher_checkpoint")
         if self.kind == "teacher" and self.labeler != "oracle":
             raise ValueError("the teacher is labelled by the oracle")
-        if self.labeler == "thm" and (self.kind != "student" or not (self.model.get("pointer") is not None
-                                                                    or self.pointer_init)):
-            raise ValueError("labeler 'thm' labels a pointer student (model.pointer) only")
+        if self.labeler in ESTIMATOR_LABELERS:
+            if self.kind != "student" or not (self.model.get("pointer") is not None or self.pointer_init):
+                raise ValueError(f"labeler {self.labeler!r} labels a pointer student (model.pointer) only")
+            estimator = self.model.setdefault("estimator", self.labeler)
+            if estimator != self.labeler:
+                raise ValueError(f"labeler {self.labeler!r} labels on its own estimate, but model.estimator is "
+                                 f"{estimator!r}: make them the same")
         if self.dagger.iterations < 0 or self.dagger.episodes < 1 or self.ppo.iterations < 0:
             raise ValueError("iterations must be >= 0 and episodes >= 1")
         if self.init_checkpoint and self.model:
@@ -380,9 +386,9 @@ class Worker:
         grasps = grasps_for(task.object_spec)
         size, com = task.object_spec.size, object_com(task.object_spec)
         inner = PointerStudentPolicy(self._net("student", model_cfg, learner), max_steps=cfg.max_steps)
-        if cfg.labeler == "thm":
+        if cfg.labeler in ESTIMATOR_LABELERS:
             # the estimator labels: its plan is made on the very estimate the student sees
-            policy = EstimatedPosePolicy(inner, "thm", hold="always", config=self._expert_config())
+            policy = EstimatedPosePolicy(inner, inner.needs_estimate, hold="always", config=self._expert_config())
             expert = policy.estimator
         else:
             policy = EstimatedPosePolicy(inner, inner.needs_estimate, hold="always")
@@ -414,7 +420,7 @@ class Worker:
                     j = nearest_candidate(G_true, m_true, candidate_pose(tf["G"][inner.last_pointer]))
                     if j >= 0:
                         expert.adopt(obs, j)
-                label = np.asarray(policy.estimator_command if cfg.labeler == "thm" else expert.act(obs),
+                label = np.asarray(policy.estimator_command if cfg.labeler in ESTIMATOR_LABELERS else expert.act(obs),
                                    np.float32)
                 f["label"] = label
                 f.update(self._estimated_label(obs, f, expert.grasp_aim, expert.grasp_targets))

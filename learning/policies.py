@@ -4,8 +4,10 @@
 and ``act(obs) -> np.ndarray (9,)`` (normalized command), exactly what
 ``devigrasp.episode.run_task_episode`` drives. ``obs`` is read by attribute (the fields of
 ``devigrasp.task.StepObservation``; see ``learning.features``), so nothing here imports the
-simulator. Names: ``teacher``; ``student`` (any variant); ``student-<variant>`` (``cnn``,
-``thm``, ``tma``: the checkpoint must hold that variant).
+simulator. Names: ``teacher``; ``student`` (any student); ``student-<variant>`` (``cnn``,
+``thm``, ``tma``: the checkpoint must hold that variant with the paper's direct head);
+``student-ga-<variant>`` (that variant with the pointer head, ``StudentConfig.pointer``: the
+grasp attention of the ablation's "+ GA" rows).
 
 Inference runs with one torch thread (the bench runs one process per core) and no gradient;
 loaded networks are cached per checkpoint file and modification time.
@@ -313,7 +315,7 @@ class StudentPolicy:
     def __init__(self, net, doc: dict | None = None, max_steps: int = 150):
         self.net = net.eval()
         self.doc = doc or {}
-        self.name = f"student-{net.config.variant}"
+        self.name = student_name(net.config)
         self.featurizer = StudentFeaturizer(window=net.config.window, max_steps=max_steps)
         self.h = None
         self.log: list[str] = []
@@ -336,16 +338,16 @@ class PointerStudentPolicy(TeacherPolicy):
     (``TeacherPolicy``'s candidate, stage, close and lift rules) over the candidates at an
     *estimated* object pose. ``act(obs)`` expects ``obs`` with the estimate in place of the
     object's pose and the table's height (``devigrasp.policies.estimated.EstimatedPosePolicy``
-    puts it there: ``needs_estimate`` names the estimator); ``observe(obs)`` advances the
+    puts it there: ``needs_estimate`` names the estimator, ``StudentConfig.estimator``);
+    ``observe(obs)`` advances the
     visual memory alone, on the steps before a first estimate (the estimator's own command
     drives them). The views are read from ``obs`` as they are (the estimate touches none)."""
-
-    needs_estimate = "thm"
 
     def __init__(self, student, doc: dict | None = None, max_steps: int = 150):
         super().__init__(student.pointer_net, doc)
         self.student = student.eval()
-        self.name = f"student-{student.config.variant}"
+        self.needs_estimate = student.config.estimator
+        self.name = student_name(student.config)
         self.student_featurizer = StudentFeaturizer(window=student.config.window, max_steps=max_steps)
         self.h = None
         self.last_student_features = None
@@ -371,6 +373,12 @@ class PointerStudentPolicy(TeacherPolicy):
         return f
 
 
+def student_name(config) -> str:
+    """The bench name of a student of this ``StudentConfig``: ``student-<variant>``, or
+    ``student-ga-<variant>`` with the pointer head."""
+    return f"student-{'ga-' if config.pointer is not None else ''}{config.variant}"
+
+
 STUDENT_INPUTS = ("img", "held", "tokens", "token_valid", "token_tau", "s", "xi")
 
 
@@ -394,12 +402,12 @@ def load_policy(name: str, checkpoint):
         return TeacherPolicy(net, doc)
     if name == "student" or name.startswith("student-"):
         net, doc = load_network(checkpoint, "student")
-        variant = name.partition("-")[2]
-        if variant and variant != net.config.variant:
-            raise ValueError(f"policy {name!r} but {Path(checkpoint).name} holds a "
-                             f"student-{net.config.variant}")
+        held = student_name(net.config)
+        if name != "student" and name != held:
+            raise ValueError(f"policy {name!r} but {Path(checkpoint).name} holds a {held}: "
+                             f"use --policy {held} (or student)")
         if net.pointer_net is not None:
             return PointerStudentPolicy(net, doc)
         return StudentPolicy(net, doc)
-    raise ValueError(f"unknown learned policy {name!r}; valid: teacher, student, student-<variant> "
-                     f"with variant in cnn, thm, tma")
+    raise ValueError(f"unknown learned policy {name!r}; valid: teacher, student, student-<variant>, "
+                     f"student-ga-<variant> with variant in cnn, thm, tma")

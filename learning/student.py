@@ -27,8 +27,9 @@ GRU policy: ``x^S = [z_f, z_w, τ̂, s, ξ, m, γ]``, ``h_t = GRU(x^S, h_{t−1}
 ``pointer`` (not in the paper; a ``learning.teacher.TeacherConfig`` dict): the GRU's output
 ``h_t`` does not go to a direct head but into the teacher's pointer machinery, as the extra
 input ``z`` of a ``TeacherNet`` with the pointer head (``TeacherConfig.d_extra``): its grasp
-attention over the object's candidates placed at the *estimated* object pose (the classical
-``thm`` estimator's, from the degraded views; ``devigrasp.policies.estimated``), its pointer,
+attention over the object's candidates placed at the *estimated* object pose (a classical
+estimator's from the degraded views, ``StudentConfig.estimator``, ``thm`` by default;
+``devigrasp.policies.estimated``), its pointer,
 lift and direct heads. Why: the direct head above regresses the 9-D command, and every model
 trained so (the paper-head teacher too) made 0 % on the bench: its hand was ~2 cm off where a
 grasp needs 5 mm. The pointer teacher's precision comes from the candidate set; the student's
@@ -72,6 +73,10 @@ class StudentConfig:
     """``learning.teacher.TeacherConfig`` fields of the pointer part (module docstring); its
     ``head`` is ``"pointer"`` and its ``d_extra`` the GRU's width (both set here). None: the
     paper's direct head."""
+    estimator: str = "thm"
+    """Pointer student: the ``perception`` estimator (``perception.ESTIMATORS``) whose object
+    pose its candidates sit at (``devigrasp.policies.estimated``). The ablation's "+ GA" row
+    sets ``raw``: no Target Hold Memory in the views nor in the estimate."""
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -82,6 +87,10 @@ class StudentConfig:
             if not isinstance(self.pointer, dict):
                 raise ValueError("pointer must be a dict of TeacherConfig fields or null")
             self.pointer_config()  # validates the fields
+        from perception import ESTIMATORS  # noqa: PLC0415  (learning <- perception only)
+
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown student estimator {self.estimator!r}; valid: {', '.join(ESTIMATORS)}")
 
     def pointer_config(self) -> TeacherConfig | None:
         """The ``TeacherConfig`` of the pointer part, or None."""

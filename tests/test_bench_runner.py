@@ -264,6 +264,9 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
     assert cfg.checkpoints == {"student": str(tmp_path / "student.pt")}
     (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['student']}.pt").write_bytes(b"x")
     assert config(policies="student").checkpoints == {"student": str(tmp_path / "student_pointer.pt")}
+    # a variant's name runs the shipped file that holds it
+    assert config(policies="student-ga-tma,student-tma").checkpoints == {
+        "student-ga-tma": str(tmp_path / "student_pointer.pt"), "student-tma": str(tmp_path / "student.pt")}
     with pytest.raises(BenchConfigError, match="shipped checkpoints in .*: student, student_pointer"):
         config(policies="teacher")
     # the teacher's default is the best measured one, not the paper-head file named after it
@@ -322,6 +325,13 @@ def test_ablation_table_for_student_variants():
     table = render_table(rows)
     assert "## Ablation — level difficult, terrain flat, objects seen" in table
     assert "| student | **82.6** | 60.0 | 0.300 | **62.3** |" in table  # equal columns (ASTS, AS-L1): no bold
+    rows = [{**row, "policy": p, "SR": sr, "AES": aes}
+            for p, sr, aes in (("student-ga-tma", 55.0, 120.0), ("student", 50.0, 121.0), ("student-cnn", 0.0, 150.0),
+                               ("student-ga-thm", 40.0, 130.0), ("student-ga-cnn", 5.0, 149.0))]
+    table = render_table(rows).split("## Ablation")[1]
+    settings = [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert settings == ["| Setting", "| plain (CNN + GRU) (student-cnn)", "| + GA (student-ga-cnn)",
+                        "| + GA + THM (student-ga-thm)", "| + GA + THM + TMA (student-ga-tma)", "| student"]
 
 
 # ------------------------------------------------------------------------------------ Ray

@@ -25,8 +25,8 @@ def _row(p, approach, closing):
     return g
 
 
-def _student(**kw):
-    return StudentNet(StudentConfig(variant="tma", d_view=8, d_model=8, hidden=6, pointer=dict(SMALL), **kw))
+def _student(variant="tma", **kw):
+    return StudentNet(StudentConfig(variant=variant, d_view=8, d_model=8, hidden=6, pointer=dict(SMALL), **kw))
 
 
 def _teacher_obs(B, n=4, seed=0):
@@ -121,12 +121,13 @@ def _episode(T, est_on, rng):
             "lift_valid": rng.integers(0, 2, T).astype(np.float32)}
 
 
-def test_sequence_loss_trains_only_the_estimated_steps_and_reaches_the_memory():
+@pytest.mark.parametrize("variant", ["cnn", "thm", "tma"])
+def test_sequence_loss_trains_only_the_estimated_steps_and_reaches_the_memory(variant):
     from learning.dagger import Aggregate, train_pointer_student
 
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
-    net = _student()
+    net = _student(variant)
     # no step with an estimate: nothing to train on, nothing changes
     data = Aggregate()
     data.extend([_episode(5, np.zeros(5), rng), _episode(3, np.zeros(3), rng)])
@@ -149,14 +150,15 @@ def test_sequence_loss_trains_only_the_estimated_steps_and_reaches_the_memory():
         train_pointer_student(net, bad, opt, rng=rng)
 
 
-def test_policy_memory_runs_across_steps_and_resets():
+@pytest.mark.parametrize("variant", ["cnn", "thm", "tma"])
+def test_policy_memory_runs_across_steps_and_resets(variant):
     from types import SimpleNamespace
 
     from learning.policies import PointerStudentPolicy
 
-    net = _student()
+    net = _student(variant)
     pol = PointerStudentPolicy(net)
-    assert pol.needs_estimate == "thm" and pol.name == "student-tma"
+    assert pol.needs_estimate == "thm" and pol.name == f"student-ga-{variant}"
     obs = SimpleNamespace(step=0, views={}, base_pose_world=np.eye(4), base_velocity=np.zeros(6), gripper_q=0.0,
                           gripper_holding=False, ee_goal=np.zeros(6))
     z0 = pol.observe(obs)
@@ -196,7 +198,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
 
     task = get_task("flat", "difficult", "mug_classic_090", max_steps=12)
     policy = make_policy("student", str(tmp_path / "out" / "student.pt"))
-    assert isinstance(policy, EstimatedPosePolicy) and policy.hold == "always" and policy.name == "student-tma"
+    assert isinstance(policy, EstimatedPosePolicy) and policy.hold == "always" and policy.name == "student-ga-tma"
     outcome = run_task_episode(task, policy, seed=1, max_steps=12)
     assert outcome.actions.shape == (12, 9) and abs(outcome.actions).max() <= 1
     assert policy.held is not None and policy.inner.h is not None
@@ -205,8 +207,14 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
 def test_config_validation_names_the_choices():
     from devigrasp.train import TrainConfig
 
-    with pytest.raises(ValueError, match="oracle, teacher, thm"):
+    with pytest.raises(ValueError, match="oracle, teacher, raw, ema, kalman, thm"):
+        TrainConfig.from_dict({"kind": "student", "labeler": "lidar"})
+    with pytest.raises(ValueError, match="'kalman' labels a pointer student"):
         TrainConfig.from_dict({"kind": "student", "labeler": "kalman"})
+    with pytest.raises(ValueError, match="model.estimator is 'thm'"):
+        TrainConfig.from_dict({"kind": "student", "labeler": "raw", "model": {"pointer": {}, "estimator": "thm"}})
+    with pytest.raises(ValueError, match="valid: raw, ema, kalman, thm"):
+        StudentConfig(pointer={}, estimator="lidar")
     with pytest.raises(ValueError, match="pointer student"):
         TrainConfig.from_dict({"kind": "student", "labeler": "thm", "model": {"variant": "tma"}})
     with pytest.raises(ValueError, match="pointer_init"):
@@ -215,4 +223,23 @@ def test_config_validation_names_the_choices():
         TrainConfig.from_dict({"kind": "student", "pointer_init": "assets/models/teacher_pointer_lift_ppo.pt",
                                "model": {"variant": "tma"}})
     ok = TrainConfig.from_dict({"kind": "student", "labeler": "thm", "model": {"pointer": {}}})
-    assert ok.labeler == "thm"
+    assert ok.labeler == "thm" and ok.model["estimator"] == "thm", "the labeler's estimator is the student's"
+    raw = TrainConfig.from_dict({"kind": "student", "labeler": "raw", "model": {"pointer": {}}})
+    assert StudentConfig.from_dict(raw.model).estimator == "raw"
+
+
+def test_bench_names_tell_the_pointer_student_from_the_direct_head(tmp_path):
+    from learning import checkpoint as ckpt
+    from learning.policies import PointerStudentPolicy, StudentPolicy, load_policy
+
+    ckpt.save(tmp_path / "ga.pt", "student",
+              StudentNet(StudentConfig(variant="cnn", d_view=8, hidden=6, pointer=dict(SMALL), estimator="raw")))
+    ckpt.save(tmp_path / "plain.pt", "student", StudentNet(StudentConfig(variant="cnn", d_view=8, hidden=6)))
+    ga = load_policy("student-ga-cnn", tmp_path / "ga.pt")
+    assert isinstance(ga, PointerStudentPolicy) and ga.name == "student-ga-cnn" and ga.needs_estimate == "raw"
+    assert load_policy("student", tmp_path / "ga.pt").name == "student-ga-cnn"
+    assert isinstance(load_policy("student-cnn", tmp_path / "plain.pt"), StudentPolicy)
+    with pytest.raises(ValueError, match="holds a student-ga-cnn: use --policy student-ga-cnn"):
+        load_policy("student-cnn", tmp_path / "ga.pt")
+    with pytest.raises(ValueError, match="holds a student-cnn"):
+        load_policy("student-ga-cnn", tmp_path / "plain.pt")

@@ -8,7 +8,8 @@ Writes, from ``DIR/episodes.jsonl``:
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
   one per (terrain, object set); its complex-terrain layout (policy × terrain) for each level
   run on more than one terrain; its ablation layout for each level where two or more
-  ``student``/``student-<variant>`` policies ran. Best value per column in bold.
+  ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
+  Best value per column in bold.
 - PNGs: ``sr_vs_level.png``, ``as_l1_vs_level.png`` (a line per policy), ``per_object_sr.png``
   (bars per object and policy, the paper's unseen-object figure; the ``difficult`` level when
   it ran, else all levels pooled) and ``failure_reasons.png`` (counts per policy).
@@ -29,6 +30,18 @@ from typing import Any
 from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
+
+ABLATION_ROWS = {
+    "student-cnn": "plain (CNN + GRU)",
+    "student-thm": "+ THM",
+    "student-tma": "+ THM + TMA",
+    "student-ga-cnn": "+ GA",
+    "student-ga-thm": "+ GA + THM",
+    "student-ga-tma": "+ GA + THM + TMA",
+}
+"""The ablation table's rows (the paper's Table 3), in its order: the student variant of each
+``student-<variant>`` name (``learning.student``); ``ga`` is the pointer head's grasp attention.
+Other student names (``student``: whatever its checkpoint holds) follow, named as run."""
 
 _TERRAIN_NAMES = {"flat": "Flat", "rough": "R. Flat", "slope": "Slope", "stairs": "Stairs"}
 
@@ -106,11 +119,13 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
             pols = [p for p in policies if p.startswith("student") and (p, level, terrain, objects) in by]
             if len(pols) < 2:
                 continue
+            pols.sort(key=lambda p: list(ABLATION_ROWS).index(p) if p in ABLATION_ROWS else len(ABLATION_ROWS))
             lines += [f"## Ablation — level {level}, terrain {terrain}, objects {objects_label(objects)}", ""]
             cols = [[by[(p, level, terrain, objects)][m] for p in pols] for m, _, _ in _METRICS]
             body = _bold_best(cols, _METRICS)
             lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in _METRICS],
-                               [[p] + [c[i] for c in body] for i, p in enumerate(pols)])
+                               [[f"{ABLATION_ROWS[p]} ({p})" if p in ABLATION_ROWS else p] + [c[i] for c in body]
+                                for i, p in enumerate(pols)])
             lines.append("")
     if errors:
         lines += ["## Errored episodes", "",

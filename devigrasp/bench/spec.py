@@ -44,10 +44,12 @@ CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm")
 """The classical grasp policy fed by each estimator (DESIGN §7)."""
 
 LEARNED_POLICIES = ("teacher", "student")
-"""Learned policies; ``student-<variant>`` names the student's ablation variants and
-``teacher-<estimator>`` (``raw``, ``ema``, ``kalman``, ``thm``) the teacher on that classical
-estimator's object pose (``devigrasp.policies.estimated``). A pointer student's checkpoint
-(``learning.student``, ``StudentConfig.pointer``) runs behind the ``thm`` estimator the same way."""
+"""Learned policies; ``student-<variant>`` and ``student-ga-<variant>`` name the student's
+ablation variants (``cnn``, ``thm``, ``tma``; ``ga``: the pointer head's grasp attention, the
+paper's Table 3 rows) and ``teacher-<estimator>`` (``raw``, ``ema``, ``kalman``, ``thm``) the
+teacher on that classical estimator's object pose (``devigrasp.policies.estimated``). A pointer
+student (``learning.student``, ``StudentConfig.pointer``) runs behind its own
+``StudentConfig.estimator`` the same way."""
 
 OBJECT_SETS = ("seen", "unseen")
 OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
