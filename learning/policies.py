@@ -101,27 +101,6 @@ class TeacherPolicy:
     the task's 4 N·m bound (``controllers.command.gripper_torque``), the squeeze the shipped
     checkpoint was trained and benched with before the command's magnitude set the force."""
 
-    give_up = False
-    """Pointer head: give a candidate up as the classical expert does (``ClassicalConfig``'s
-    ``blocked_steps``, ``max_reach_steps``, ``max_retries``), since the network has no memory
-    of the ones that failed. A candidate fails when the gate shuts (or the pointer leaves it)
-    after its grasp stage began without a close (the expert's own retreat, which the head
-    imitates); when in its grasp stage the goal has sat on the grasp for ``blocked_steps``
-    without the hand arriving (a jaw blocked on the object); or after ``max_reach_steps`` in one
-    stage. A failed candidate is masked from the attention for the rest of the episode (never
-    the last valid one); the hand first backs off to its pre-grasp (``retreat_steps`` at most)
-    unless the head already took it away. After ``max_retries`` failures a blocked hand closes
-    where it is (``close_rule="arrive"``), as the expert does. Off during PPO rollouts
-    (``explore``): the decisions' log-probabilities are computed on the unmasked candidates.
-    Why: traced on the pointer student at ``difficult``, in 12 of its 16 timeouts the gate
-    opened on a candidate, the hand was blocked 3–4 cm short of the grasp, the gate shut (the
-    expert's retreat) and reopened on the same candidate, over and over until the time ran
-    out; the expert had given that candidate up and taken another."""
-    blocked_steps = 6
-    max_reach_steps = 40
-    max_retries = 3
-    retreat_steps = 12
-
     explore = None
     """PPO rollouts of a pointer head (``devigrasp.train``): a ``numpy.random.Generator`` that
     draws the two decisions PPO fine-tunes, the gate and the candidate it opens on
@@ -144,7 +123,6 @@ class TeacherPolicy:
         self._anchor = None
         self._open = None
         self.last_decision = None
-        self._reset_give_up()
 
     def reset(self, obs, grasps, object_size, com=None) -> None:
         self.featurizer.reset(obs, grasps, object_size, getattr(obs, "object_category", ""))
@@ -156,14 +134,6 @@ class TeacherPolicy:
         self._anchor = None
         self._open = None
         self.last_decision = None
-        self._reset_give_up()
-
-    def _reset_give_up(self) -> None:
-        self.failed: list[int] = []
-        """``give_up``: the candidates given up this episode, in order."""
-        self._retreat = None
-        self._dwell = 0
-        self._stage_steps = 0
 
     def _features(self, obs) -> dict:
         """The network's inputs of one step (the pointer student adds its ``z``)."""
@@ -178,17 +148,11 @@ class TeacherPolicy:
             return u[0].numpy().astype(np.float64)
         prev_state = self.pointer_state
         prev = torch.tensor([prev_state])
-        batch = full = as_batch(f)
-        giving_up = self.give_up and self.explore is None
-        valid = np.asarray(f["G_mask"])
-        if giving_up and self.failed:
-            valid = valid.copy()
-            valid[self.failed] = 0.0
-            batch = {**full, "G_mask": torch.from_numpy(valid.astype(np.float32)).unsqueeze(0)}
+        batch = as_batch(f)
         out = self.net.pointer(batch, prev=prev)
         k = int(out["index"][0])
         last = self.last_pointer
-        if last is not None and k != last and valid[last] > 0.5 \
+        if last is not None and k != last and f["G_mask"][last] > 0.5 \
                 and out["alpha"][0, k] < self.switch_ratio * out["alpha"][0, last]:
             # hysteresis: stay with the candidate the hand is going to unless another one is
             # clearly preferred (near-equal candidates swapped the argmax from step to step)
@@ -215,15 +179,13 @@ class TeacherPolicy:
         if close_rule not in CLOSE_RULES:
             raise ValueError(f"unknown close_rule {close_rule!r}; valid: {', '.join(CLOSE_RULES)}")
         self._hand_hist = (self._hand_hist + [np.asarray(f["e"][0:3], float)])[-4:]
-        if gate_open and valid.any():
+        if gate_open and f["G_mask"].any():
             pointer = int(out["index"][0])  # argmax α, or the sampled one (never a padded candidate)
             grasp = float(out["stage"][0]) > 0.0
             if rule != "learned" and pointer == self.last_pointer:
                 grasp = grasp or self._last_stage
                 if rule == "arrive" and not grasp:
                     grasp = self._arrived(f, pointer, out["offset_pre"][0].numpy())
-        if giving_up and not self._closed:
-            pointer, grasp, out = self._give_up(obs, f, out, full, prev, valid, pointer, grasp)
         if close_rule == "arrive":
             pointer, grasp = self._close(obs, f, out, pointer, grasp)
         if pointer is not None:
@@ -250,59 +212,6 @@ class TeacherPolicy:
             self.log.append(f"{obs.step}: " + ("free command" if pointer is None else f"candidate {pointer}"))
         self.last_pointer, self._last_stage = pointer, grasp
         return u
-
-    def _give_up(self, obs, f: dict, out: dict, full: dict, prev, valid: np.ndarray, pointer, grasp) -> tuple:
-        """``give_up``: the (pointer, grasp stage, network output) to act on, after the
-        failure tests; the output is recomputed (on the unmasked candidates) for a retreat."""
-        last, was_grasp = self.last_pointer, self._last_stage
-        if self._retreat is not None:
-            k, n = self._retreat
-            out_k = self.net.pointer(full, index=torch.tensor([k]), prev=prev)
-            if n < self.retreat_steps and not self._arrived(f, k, out_k["offset_pre"][0].numpy()):
-                self._retreat = (k, n + 1)
-                return k, False, out_k
-            self._retreat = None
-            self.log.append(f"{obs.step}: backed off candidate {k}")
-            return pointer, grasp, out
-        self._stage_steps = self._stage_steps + 1 if (pointer, grasp) == (last, was_grasp) else 0
-        if last is not None and was_grasp and pointer != last:
-            # the head left a candidate whose grasp stage began: the expert's retreat
-            self._fail(obs, last, "left in its grasp stage")
-            if pointer is not None:  # straight to another candidate: back off this one first
-                return self._start_retreat(last, full, prev)
-            return pointer, grasp, out
-        if pointer is None:
-            return pointer, grasp, out
-        offset = out["offset_grasp"][0].numpy()
-        blocked = grasp and self._hand_error(f, pointer, offset)[2] < 1e-3 and not self._at_grasp(f, pointer, offset)
-        self._dwell = self._dwell + 1 if blocked else 0
-        if self._dwell >= self.blocked_steps:
-            if len(self.failed) < self.max_retries and self._fail(obs, pointer, "blocked short of the grasp"):
-                return self._start_retreat(pointer, full, prev)
-            self._dwell, self._closed = 0, 1
-            self.log.append(f"{obs.step}: blocked short of the grasp of candidate {pointer}, "
-                            f"{len(self.failed)} given up: close")
-            return pointer, grasp, out
-        if self._stage_steps > self.max_reach_steps and len(self.failed) < self.max_retries:
-            stage = "grasp" if grasp else "pre-grasp"
-            if self._fail(obs, pointer, f"{stage} not reached in {self.max_reach_steps} steps") and grasp:
-                return self._start_retreat(pointer, full, prev)
-        return pointer, grasp, out
-
-    def _fail(self, obs, k: int, why: str) -> bool:
-        """Give candidate ``k`` up, unless it is the last valid one; True when given up."""
-        self._stage_steps = self._dwell = 0
-        rest = np.asarray(self.last_features["G_mask"]).copy()
-        rest[self.failed + [k]] = 0.0
-        if k in self.failed or not rest.any():
-            return False
-        self.failed.append(k)
-        self.log.append(f"{obs.step}: candidate {k} given up ({why})")
-        return True
-
-    def _start_retreat(self, k: int, full: dict, prev) -> tuple:
-        self._retreat = (k, 1)
-        return k, False, self.net.pointer(full, index=torch.tensor([k]), prev=prev)
 
     def _sample_decisions(self, out: dict, fresh: bool) -> tuple:
         """``explore``: the gate drawn from Bernoulli(σ(gate / gate_temperature)) and, when it

@@ -637,16 +637,16 @@ def test_previous_pointer_shifts_the_labels_by_one_step():
     assert previous_pointer(ep).tolist() == [[0, 0]] * 5
 
 
-def _pointer_policy_at_pregrasp(rule, n=1):
-    """A pointer policy with one top-down candidate (``n`` copies of it) 10 cm under the hand
-    and its goal; the head's pre-grasp offset is −10 cm along the approach (so the hand stands
-    on it), its stage logit shut."""
+def _pointer_policy_at_pregrasp(rule):
+    """A pointer policy with one top-down candidate 10 cm under the hand and its goal; the
+    head's pre-grasp offset is −10 cm along the approach (so the hand stands on it), its stage
+    logit shut."""
     from learning.policies import TeacherPolicy
 
     torch.manual_seed(0)
     net = TeacherNet(TeacherConfig(head="pointer", hidden=(16,), d=8, d_g=8, d_o=4, stage_rule=rule))
-    grasps = SimpleNamespace(poses=np.stack([np.eye(4)] * n), widths=np.full(n, 0.04), scores=np.full(n, 0.5))
-    grasps.poses[:, :3, :3] = [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]  # approach −z (top-down)
+    grasps = SimpleNamespace(poses=np.eye(4)[None].copy(), widths=np.full(1, 0.04), scores=np.full(1, 0.5))
+    grasps.poses[0, :3, :3] = [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]  # approach −z (top-down)
     obs = _dummy_obs(0)
     # the candidate at the EE's xy, 10 cm below it (object frame = arm-base frame shifted)
     obs.object_pose_world = obs.arm_base_world @ _translation((0.3, 0.0, 0.1))
@@ -710,10 +710,10 @@ def test_pointer_stage_rules_switch_to_the_final_advance():
     assert TeacherPolicy.arrive_tolerance == (0.016, 0.24)
 
 
-def _pointer_policy_at_grasp(close_rule, n=1):
+def _pointer_policy_at_grasp(close_rule):
     """``_pointer_policy_at_pregrasp``'s policy with the hand and goal on the candidate itself
     (the grasp offset is 0), the head's stage on and its gripper command open (tanh 2)."""
-    pol, obs = _pointer_policy_at_pregrasp("arrive", n)
+    pol, obs = _pointer_policy_at_pregrasp("arrive")
     pol.close_rule = close_rule
     obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.1]
     obs.ee_goal = np.array([0.3, 0.0, 0.1, math.pi, 0.0, -math.pi / 2])
@@ -775,55 +775,6 @@ def test_pointer_close_rule_latches_the_jaws_at_the_grasp_then_lifts_with_the_ga
         pol.act(obs)
     with pytest.raises(ValueError, match="valid: learned, arrive"):
         TeacherConfig(head="pointer", close_rule="never")
-
-
-def test_give_up_masks_a_blocked_candidate_backs_off_then_closes_on_the_last():
-    """``give_up``: the hand 3 cm above the grasp with the goal on it (a jaw on the object).
-    After ``blocked_steps`` the candidate is given up and the hand goes back to its pre-grasp
-    (it cannot arrive here: ``retreat_steps``), then the head points at the other copy; blocked
-    there too with no valid candidate left, the jaws close where the hand is. Off: it waits."""
-    pol, obs = _pointer_policy_at_grasp("arrive", n=2)
-    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.13]
-    pol.give_up = True
-    assert (pol.blocked_steps, pol.retreat_steps) == (6, 12)
-    trace = []
-    with torch.no_grad():
-        for step in range(1, 23):
-            obs.step = step
-            u = pol.act(obs)
-            trace.append((pol.last_pointer, pol._last_stage, pol._closed > 0))
-    assert trace[:5] == [(0, True, False)] * 5, trace
-    assert pol.log[1] == "6: candidate 0 given up (blocked short of the grasp)" and pol.failed == [0]
-    assert trace[5:17] == [(0, False, False)] * 12, "back to candidate 0's pre-grasp for 12 steps"
-    assert pol.log[2] == "18: backed off candidate 0"
-    assert trace[17:22] == [(1, True, False)] * 5, "the other candidate"
-    with torch.no_grad():
-        obs.step = 23
-        u = pol.act(obs)
-        assert not pol._closed
-        obs.step = 24
-        u = pol.act(obs)
-    assert pol.log[-1] == "24: blocked short of the grasp of candidate 1, 1 given up: close", pol.log
-    assert pol.failed == [0] and u[6] == pol.close_command
-    # the gate shut by the head after the grasp stage began: that candidate is given up
-    pol, obs = _pointer_policy_at_grasp("arrive", n=2)
-    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.13]
-    pol.give_up = True
-    with torch.no_grad():
-        pol.act(obs)
-        pol.net.pointer_head[-1].bias[6] = -50.0
-        pol.act(obs)
-        pol.net.pointer_head[-1].bias[6] = 50.0
-        pol.act(obs)
-    assert pol.failed == [0] and pol.last_pointer == 1 and "left in its grasp stage" in pol.log[-3]
-    # off (the default): the blocked hand stays on its candidate
-    pol, obs = _pointer_policy_at_grasp("arrive", n=2)
-    obs.ee_pose_arm_base[:3, 3] = [0.3, 0.0, 0.13]
-    assert pol.give_up is False
-    with torch.no_grad():
-        for _ in range(20):
-            pol.act(obs)
-    assert pol.last_pointer == 0 and pol._last_stage and not pol._closed and pol.failed == []
 
 
 def test_free_target_head_moves_the_goal_toward_its_pose_while_the_gate_is_shut():
