@@ -44,7 +44,7 @@ def _csv(value: str) -> list[str]:
 def _bench_add(parser: argparse.ArgumentParser) -> None:
     from .spec import _FALLBACK_LEVELS, valid_terrains  # noqa: PLC0415 - perception is slow to import
 
-    policies = ", ".join(CLASSICAL_POLICIES + LEARNED_POLICIES) + ", teacher-<estimator>, student-<variant>"
+    policies = ", ".join(CLASSICAL_POLICIES + LEARNED_POLICIES) + ", teacher-<estimator>, student-<variant>, student-ga-<variant>"
     g = parser.add_argument_group("episodes (one per policy × level × terrain × seed × index)")
     g.add_argument("--policy", type=_csv, default=["thm"], metavar="P[,P…]", help=f"{policies} (default thm)")
     g.add_argument("--level", type=_csv, default=["difficult"], metavar="L[,L…]",

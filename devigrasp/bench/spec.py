@@ -93,7 +93,8 @@ def valid_terrains() -> tuple[str, ...]:
 
 
 def is_learned(policy: str) -> bool:
-    """``teacher``, ``teacher-<estimator>``, ``student`` and ``student-<variant>`` load a checkpoint."""
+    """``teacher``, ``teacher-<estimator>``, ``student``, ``student-<variant>`` and
+    ``student-ga-<variant>`` load a checkpoint (which must hold that variant)."""
     return policy in LEARNED_POLICIES or bool(_VARIANT.match(policy)) or bool(_ESTIMATED.match(policy))
 
 
@@ -102,8 +103,8 @@ def check_policy(policy: str) -> str:
         return policy
     raise BenchConfigError(
         f"unknown policy {policy!r}; valid policies: {', '.join(CLASSICAL_POLICIES + LEARNED_POLICIES)}, "
-        f"teacher-<estimator> (estimator in {', '.join(ESTIMATED_TEACHER_ESTIMATORS)}) or student-<variant> "
-        "(learned ones need --checkpoint)")
+        f"teacher-<estimator> (estimator in {', '.join(ESTIMATED_TEACHER_ESTIMATORS)}), student-<variant> or "
+        "student-ga-<variant> (variant in cnn, thm, tma; learned ones need --checkpoint)")
 
 
 def check_choice(kind: str, value: str, valid: tuple[str, ...]) -> str:
