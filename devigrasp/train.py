@@ -50,8 +50,10 @@ import numpy as np
 
 from learning.ppo_config import PPOConfig
 
+from .bench.spec import ESTIMATED_TEACHER_ESTIMATORS
+
 KINDS = ("teacher", "student")
-ESTIMATOR_LABELERS = ("raw", "ema", "kalman", "thm")
+ESTIMATOR_LABELERS = ESTIMATED_TEACHER_ESTIMATORS
 LABELERS = ("oracle", "teacher") + ESTIMATOR_LABELERS
 """Who labels a DAgger rollout's states: the classical ``oracle`` (true object pose), a trained
 teacher (``teacher_checkpoint``), or a classical estimator's policy (``ESTIMATOR_LABELERS``,
