@@ -67,3 +67,55 @@ def test_episode_result_computes_and_checks_as_l1():
         EpisodeResult(success=False, steps=3, failure_reason="nan", as_l1=float("nan"))
     with pytest.raises(ValueError, match="failure_reason"):
         EpisodeResult(success=True, steps=3, failure_reason="fell")
+
+
+# ------------------------------------------------------------------------- paired comparison
+
+
+def test_sign_test_by_hand():
+    from devigrasp.bench.metrics import sign_test
+
+    # 3 won, 7 lost: 2 * P(X <= 3), X ~ Bin(10, 1/2) = 2 * (1 + 10 + 45 + 120) / 1024
+    assert sign_test(3, 7) == pytest.approx(2 * 176 / 1024)
+    assert sign_test(7, 3) == sign_test(3, 7)
+    assert sign_test(0, 5) == pytest.approx(2 / 32)
+    assert sign_test(2, 2) == 1.0 and sign_test(0, 0) == 1.0  # capped at 1; nothing to test
+    with pytest.raises(ValueError):
+        sign_test(-1, 2)
+
+
+def ep(policy, seed, index, success, steps, **extra):
+    return {**rec(success, steps, policy=policy, level="difficult"), "seed": seed, "index": index,
+            "object": f"obj{index}", "episode_seed": 1000 * seed + index, **extra}
+
+
+def test_paired_counts_wins_losses_and_speed_on_shared_episodes():
+    from devigrasp.bench.metrics import paired
+
+    records = [
+        ep("student", 0, 0, True, 90), ep("thm", 0, 0, True, 100),     # both succeed, student faster
+        ep("student", 0, 1, True, 120), ep("thm", 0, 1, True, 110),    # both succeed, student slower
+        ep("student", 0, 2, True, 95), ep("thm", 0, 2, False, 150),    # won
+        ep("student", 0, 3, False, 150), ep("thm", 0, 3, True, 80),    # lost
+        ep("student", 1, 0, False, 150, error=True), ep("thm", 1, 0, True, 70),  # an error is a failure: lost
+        ep("thm", 1, 1, True, 60),                                     # student did not run it: left out
+    ]
+    r = paired(records, "student", "thm")
+    assert (r["episodes"], r["won"], r["lost"], r["both"], r["faster"], r["slower"]) == (5, 1, 2, 2, 1, 1)
+    assert r["SR"] == pytest.approx(60.0) and r["baseline_SR"] == pytest.approx(80.0)
+    assert r["steps"] == pytest.approx(105.0) and r["baseline_steps"] == pytest.approx(105.0)
+    assert r["p"] == pytest.approx(1.0)  # 1 against 2: 2 * (1 + 3) / 8 > 1
+    assert paired(records, "student", "oracle")["episodes"] == 0
+    with pytest.raises(ValueError, match="not of the same episodes"):
+        paired(records + [ep("raw", 0, 0, True, 90, object="other")], "raw", "thm")
+
+
+def test_report_paired_section(tmp_path):
+    from devigrasp.bench.report import render_paired
+
+    records = [ep("student", 0, i, i < 2, 100) for i in range(4)] + [ep("thm", 0, i, i > 0, 110) for i in range(4)]
+    text = render_paired(records, "thm", ["student", "thm"])
+    assert "## Paired against thm — level difficult, terrain flat, objects seen" in text
+    assert "| student | 4 | 50.0 | 75.0 | 1 | 2 | 1.000 | 1 | 100.0 | 110.0 | 1 / 0 |" in text
+    with pytest.raises(ValueError, match="policies present: student, thm"):
+        render_paired(records, "oracle", ["student", "thm"])

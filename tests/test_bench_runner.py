@@ -312,6 +312,10 @@ def test_cli_bench_then_report(tmp_path, capsys):
     rows = json.loads((out / "summary.json").read_text())
     csv_lines = (out / "summary.csv").read_text().splitlines()
     assert csv_lines[0] == ",".join(SUMMARY_FIELDS) and len(csv_lines) == len(rows) + 1 == 9
+    assert cli_main(["report", str(out), "--quiet", "--no-plots", "--paired", "raw"]) == 0
+    assert "| oracle | 6 |" in (out / "table.md").read_text().split("## Paired against raw — level easy, terrain flat")[1]
+    assert cli_main(["report", str(out), "--quiet", "--paired", "thm"]) == 2
+    assert "policies present: oracle, raw" in capsys.readouterr().err
     assert cli_main(["report", str(tmp_path / "empty")]) == 2
     assert "no episodes.jsonl" in capsys.readouterr().err
 

@@ -104,13 +104,16 @@ bench = types.SimpleNamespace(add_arguments=_bench_add, main=_bench_main)
 def _report_add(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", type=Path, metavar="DIR", help="a results folder written by `devigrasp bench`")
     parser.add_argument("--no-plots", action="store_true", help="write summary and table only")
+    parser.add_argument("--paired", metavar="POLICY",
+                        help="compare every other policy with POLICY on the episodes both ran: won, lost, "
+                             "sign test, speed (a last section of table.md)")
     parser.add_argument("--quiet", action="store_true", help="print nothing")
 
 
 def _report_main(args: argparse.Namespace) -> int:
     from .report import write_report  # noqa: PLC0415
 
-    write_report(args.dir, plots=not args.no_plots, quiet=args.quiet)
+    write_report(args.dir, plots=not args.no_plots, quiet=args.quiet, paired=args.paired)
     return 0
 
 

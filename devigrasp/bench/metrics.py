@@ -11,10 +11,16 @@ something unusable) is recorded with ``"error": true``. It counts as a failure i
 ``episodes``; its length and actions are unknown, so AES and AS-L1 leave it out. Aggregates
 pool the episodes of all seeds (equal to the mean of per-seed means when seeds have equal
 episode counts, as the runner makes them).
+
+Two policies run on the same seeds meet the same episodes (the same object, placement and
+degradation draws: ``episode_seed`` does not depend on the policy), so they can be compared
+episode by episode (``paired``): which episodes one wins and the other loses, an exact
+two-sided sign test on those, and which is faster where both succeed.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -98,6 +104,68 @@ def cell_errors(records: Iterable[Mapping[str, Any]]) -> dict[tuple, int]:
             cell = tuple(r[f] for f in CELL_FIELDS)
             out[cell] = out.get(cell, 0) + 1
     return out
+
+
+EPISODE_FIELDS = ("level", "terrain", "objects", "seed", "index")
+"""One benchmark episode, whichever policy ran it (with ``episode_seed`` and ``object`` as checks)."""
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Exact two-sided sign test: the probability, under a fair coin, of a split of
+    ``wins + losses`` trials at least as uneven as the one seen (1.0 for no trials)."""
+    if wins < 0 or losses < 0:
+        raise ValueError(f"wins and losses must be >= 0, got {wins}, {losses}")
+    n, k = wins + losses, min(wins, losses)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> dict[str, Any]:
+    """``policy`` against ``baseline`` on the episodes both ran (``EPISODE_FIELDS``).
+
+    Returns ``episodes`` (shared), ``SR`` and ``baseline_SR`` [%] on them, ``won`` (episodes
+    ``policy`` succeeds in and ``baseline`` fails), ``lost`` (the reverse), ``p`` (``sign_test``
+    of won against lost), ``both`` (episodes both succeed in), ``faster`` and ``slower`` (of
+    those, where ``policy`` takes fewer or more steps), ``steps`` and ``baseline_steps`` (their
+    median lengths, ``None`` without such an episode) and ``keys`` (the shared episodes, sorted).
+    An errored episode is a failure, as in SR. Raises ``ValueError`` where the two records of
+    an episode name different objects or episode seeds (results of different benchmark
+    versions merged into one folder).
+    """
+    runs: dict[str, dict[tuple, Mapping[str, Any]]] = {policy: {}, baseline: {}}
+    for r in records:
+        if r["policy"] in runs:
+            runs[r["policy"]][tuple(r[f] for f in EPISODE_FIELDS)] = r
+    keys = sorted(set(runs[policy]) & set(runs[baseline]), key=lambda k: tuple(map(str, k)))
+    won = lost = faster = slower = 0
+    both: list[tuple[int, int]] = []
+    for k in keys:
+        a, b = runs[policy][k], runs[baseline][k]
+        for f in ("object", "episode_seed"):
+            if f in a and f in b and a[f] != b[f]:
+                raise ValueError(f"episode {dict(zip(EPISODE_FIELDS, k))}: {policy} ran {f} {a[f]!r}, "
+                                 f"{baseline} ran {b[f]!r}; the records are not of the same episodes")
+        sa, sb = bool(a["success"]) and not a.get("error"), bool(b["success"]) and not b.get("error")
+        won += sa and not sb
+        lost += sb and not sa
+        if sa and sb:
+            both.append((a["steps"], b["steps"]))
+            faster += a["steps"] < b["steps"]
+            slower += a["steps"] > b["steps"]
+    n = len(keys)
+    wins_a = sum(bool(runs[policy][k]["success"]) and not runs[policy][k].get("error") for k in keys)
+    wins_b = sum(bool(runs[baseline][k]["success"]) and not runs[baseline][k].get("error") for k in keys)
+    return {
+        "policy": policy, "baseline": baseline, "episodes": n,
+        "SR": 100.0 * wins_a / n if n else None, "baseline_SR": 100.0 * wins_b / n if n else None,
+        "won": won, "lost": lost, "p": sign_test(won, lost),
+        "both": len(both), "faster": faster, "slower": slower,
+        "steps": float(np.median([x for x, _ in both])) if both else None,
+        "baseline_steps": float(np.median([y for _, y in both])) if both else None,
+        "keys": keys,
+    }
 
 
 def _sort_key(cell: tuple, order: Mapping[str, Sequence[str]]) -> tuple:

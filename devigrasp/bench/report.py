@@ -9,7 +9,10 @@ Writes, from ``DIR/episodes.jsonl``:
   one per (terrain, object set); its complex-terrain layout (policy × terrain) for each level
   run on more than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
-  Best value per column in bold.
+  Best value per column in bold. With ``paired=BASELINE``, a last section compares every other
+  policy with ``BASELINE`` episode by episode (``metrics.paired``: shared episodes, SR of each,
+  episodes won and lost, the sign test's p, speed where both succeed), per (level, terrain,
+  object set).
 - PNGs: ``sr_vs_level.png``, ``as_l1_vs_level.png`` (a line per policy), ``per_object_sr.png``
   (bars per object and policy, the paper's unseen-object figure; the ``difficult`` level when
   it ran, else all levels pooled) and ``failure_reasons.png`` (counts per policy).
@@ -27,7 +30,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, summarize
+from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
 
@@ -135,6 +138,36 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     return "\n".join(lines).rstrip() + "\n"
 
 
+def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies: Sequence[str]) -> str:
+    """The paired section of ``table.md``: each of ``policies`` against ``baseline`` on the
+    episodes both ran, per (level, terrain, objects). Raises ``ValueError`` naming the policies
+    present where ``baseline`` ran nowhere."""
+    present = list(dict.fromkeys(r["policy"] for r in records))
+    if baseline not in present:
+        raise ValueError(f"--paired {baseline}: no episode of that policy here; policies present: "
+                         f"{', '.join(present)}")
+    lines = []
+    for cell, recs in group(records, ("level", "terrain", "objects")).items():
+        rows = [paired(recs, p, baseline) for p in policies if p != baseline]
+        rows = [r for r in rows if r["episodes"]]
+        if not rows:
+            continue
+        level, terrain, objects = cell
+        lines += [f"## Paired against {baseline} — level {level}, terrain {terrain}, objects {objects_label(objects)}",
+                  "", "On the episodes both ran (the same seeds and indices meet the same draws). Won: the "
+                  f"policy succeeds where {baseline} fails; lost: the reverse; p: exact two-sided sign test "
+                  "of won against lost. Speed on the episodes both succeed in: median steps, and in how "
+                  f"many the policy is faster / slower than {baseline}.", ""]
+        lines += _md_table(
+            ["Policy", "Episodes", "SR (%)", f"{baseline} SR (%)", "Won", "Lost", "p", "Both succeed",
+             "Median steps", f"{baseline} median steps", "Faster / slower"],
+            [[r["policy"], str(r["episodes"]), _fmt(r["SR"], 1), _fmt(r["baseline_SR"], 1), str(r["won"]),
+              str(r["lost"]), f"{r['p']:.3f}", str(r["both"]), _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1),
+              f"{r['faster']} / {r['slower']}"] for r in rows])
+        lines.append("")
+    return "\n".join(lines)
+
+
 # ------------------------------------------------------------------------------------ plots
 
 
@@ -237,17 +270,23 @@ def write_summary(out: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:
     return [js, cs]
 
 
-def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = False) -> list[Path]:
-    """Write summary, table and (``plots``) PNGs of ``out/episodes.jsonl``; returns the paths."""
+def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = False,
+                 paired: str | None = None) -> list[Path]:
+    """Write summary, table and (``plots``) PNGs of ``out/episodes.jsonl``; returns the paths.
+    ``paired``: a baseline policy to compare the others with, episode by episode (``render_paired``)."""
     out = Path(out)
     records = read_records(out)
     if not records:
         raise ValueError(f"{out}/episodes.jsonl holds no episodes yet")
     order = _orders(out, records)
     rows = summarize(records, order)
+    text = render_table(rows, cell_errors(records))
+    if paired is not None:
+        present = [p for p in order["policy"] if any(r["policy"] == p for r in records)]
+        text = text + "\n" + render_paired(records, paired, present)
     paths = write_summary(out, rows)
     table = out / "table.md"
-    table.write_text(render_table(rows, cell_errors(records)))
+    table.write_text(text)
     paths.append(table)
     if plots:
         policies = [p for p in order["policy"] if any(r["policy"] == p for r in rows)]
