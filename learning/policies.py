@@ -347,6 +347,7 @@ class PointerStudentPolicy(TeacherPolicy):
         super().__init__(student.pointer_net, doc)
         self.student = student.eval()
         self.needs_estimate = student.config.estimator
+        self.free_arm = student.config.free_arm
         self.name = student_name(student.config)
         self.student_featurizer = StudentFeaturizer(window=student.config.window, max_steps=max_steps)
         self.h = None

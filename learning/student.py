@@ -53,6 +53,8 @@ from .features import N_S, N_XI_STUDENT, TOKEN_DIM
 from .teacher import TeacherConfig, TeacherNet, mlp
 
 VARIANTS = ("cnn", "thm", "tma")
+FREE_ARMS = ("inner", "estimator", "approach")
+"""``StudentConfig.free_arm``'s choices."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,12 @@ class StudentConfig:
     """Pointer student: the ``perception`` estimator (``perception.ESTIMATORS``) whose object
     pose its candidates sit at (``devigrasp.policies.estimated``). The ablation's "+ GA" row
     sets ``raw``: no Target Hold Memory in the views nor in the estimate."""
+    free_arm: str = "inner"
+    """Pointer student: who moves the hand's goal (the command's first six values) while its
+    gate is shut and its jaws open (``devigrasp.policies.estimated``): ``"inner"``, its own
+    free command; ``"estimator"``, the estimator's classical policy (its base and gripper
+    commands still the student's); ``"approach"``, the classical policy's until the student's
+    gate first opens, its own after."""
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -91,6 +99,11 @@ class StudentConfig:
 
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"unknown student estimator {self.estimator!r}; valid: {', '.join(ESTIMATORS)}")
+        if self.free_arm not in FREE_ARMS:
+            raise ValueError(f"unknown student free_arm {self.free_arm!r}; valid: {', '.join(FREE_ARMS)}")
+        if self.free_arm != "inner" and self.pointer is None:
+            raise ValueError(f"free_arm {self.free_arm!r} needs a pointer student (model.pointer); "
+                             "a direct-head student drives its arm itself")
 
     def pointer_config(self) -> TeacherConfig | None:
         """The ``TeacherConfig`` of the pointer part, or None."""

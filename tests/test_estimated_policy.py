@@ -97,6 +97,28 @@ def test_the_estimate_is_held_while_the_teacher_is_engaged(policy):
     assert policy.inner.seen[-1][0][0, 3] == pytest.approx(0.86)
 
 
+@pytest.mark.parametrize("free_arm, expected", [
+    ("inner", ["inner", "inner", "inner", "inner"]),
+    ("estimator", ["estimator", "estimator", "inner", "estimator"]),
+    ("approach", ["estimator", "estimator", "inner", "inner"]),
+])
+def test_free_arm_says_who_moves_the_hand_while_the_gate_is_shut(policy, free_arm, expected):
+    # StudentConfig.free_arm: the first six values (the hand's goal) from the estimator's command
+    # while the inner policy is not engaged; base and gripper (the last three) stay the inner's
+    policy.inner.free_arm = free_arm
+    policy.estimator.object_world = _pose(0.8)
+    who = []
+    for engaged in (False, False, True, False):   # the gate opens at the third step, shuts again
+        policy.inner.engaged = engaged
+        u = policy.act(_obs())
+        assert np.all(u[6:] == 0.5)
+        who.append("inner" if np.all(u[:6] == 0.5) else "estimator" if np.all(u[:6] == -0.25) else "mixed")
+    assert who == expected
+    policy.reset(SimpleNamespace(), None, (0.1, 0.1, 0.1))   # a new episode: not engaged yet
+    policy.inner.engaged = False
+    assert np.all(policy.act(_obs())[:6] == (0.5 if free_arm == "inner" else -0.25))
+
+
 def test_the_wrapper_opens_the_jaws_rule_and_rejects_unknown_estimators():
     assert EstimatedPosePolicy(Inner(), "kalman").inner.hold_open
     with pytest.raises(ValueError, match="valid: raw, ema, kalman, thm"):

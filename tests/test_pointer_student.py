@@ -215,6 +215,14 @@ def test_config_validation_names_the_choices():
         TrainConfig.from_dict({"kind": "student", "labeler": "raw", "model": {"pointer": {}, "estimator": "thm"}})
     with pytest.raises(ValueError, match="valid: raw, ema, kalman, thm"):
         StudentConfig(pointer={}, estimator="lidar")
+    with pytest.raises(ValueError, match="valid: inner, estimator, approach"):
+        StudentConfig(pointer={}, free_arm="legs")
+    with pytest.raises(ValueError, match="needs a pointer student"):
+        StudentConfig(free_arm="approach")
+    from learning.policies import PointerStudentPolicy
+
+    assert PointerStudentPolicy(_student(free_arm="approach")).free_arm == "approach"
+    assert PointerStudentPolicy(_student()).free_arm == "inner"
     with pytest.raises(ValueError, match="pointer student"):
         TrainConfig.from_dict({"kind": "student", "labeler": "thm", "model": {"variant": "tma"}})
     with pytest.raises(ValueError, match="pointer_init"):

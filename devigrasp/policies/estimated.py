@@ -26,6 +26,10 @@ Two rules, both the classical policy's own:
   policy's own command drives (it stops, looks, and backs off to bring a target into view).
   ``classical_steps`` counts those steps.
 
+A pointer student may also hand its free arm to the estimator
+(``learning.student.StudentConfig.free_arm``): while its gate is shut and its jaws open, the
+hand's goal follows the classical policy's command (always, or until its gate first opens).
+
 The pointer student (``learning.policies.PointerStudentPolicy``, ``devigrasp bench --policy
 student`` with a pointer checkpoint) runs behind the same wrapper with ``hold="always"``: the
 estimate is held until it moves 3 cm whatever the hand does, so that the candidates it sees do
@@ -72,6 +76,7 @@ class EstimatedPosePolicy:
         self.name = name or self.estimator_name
         self.held = None
         self.classical_steps = 0
+        self.engaged_once = False
         self.estimated = False
         """The last ``act`` ran the inner policy on an estimate (False: the estimator's own
         command drove, no estimate yet)."""
@@ -92,6 +97,7 @@ class EstimatedPosePolicy:
         self.held = None
         self.classical_steps = 0
         self.estimated = False
+        self.engaged_once = False
 
     def act(self, obs) -> np.ndarray:
         a = self.estimator_command = self.estimator.act(obs)
@@ -106,7 +112,14 @@ class EstimatedPosePolicy:
         free = self.hold == "engaged" and not self.inner.engaged
         if held is None or free or np.linalg.norm(T[:3, 3] - held[:3, 3]) > self.estimator.cfg.replan_distance:
             self.held = held = np.array(T, float)
-        return self.inner.act(with_pose(obs, held))
+        u = self.inner.act(with_pose(obs, held))
+        # the inner policy's free_arm (learning.student.StudentConfig.free_arm; a teacher: "inner")
+        free_arm = getattr(self.inner, "free_arm", "inner")
+        self.engaged_once = self.engaged_once or self.inner.engaged
+        if not self.inner.engaged and (free_arm == "estimator" or (free_arm == "approach" and not self.engaged_once)):
+            u = np.array(u, float)
+            u[:6] = a[:6]
+        return u
 
 
 def with_pose(obs, T_world_object: np.ndarray):
