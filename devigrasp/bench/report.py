@@ -162,7 +162,7 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
             ["Policy", "Episodes", "SR (%)", f"{baseline} SR (%)", "Won", "Lost", "p", "Both succeed",
              "Median steps", f"{baseline} median steps", "Faster / slower"],
             [[r["policy"], str(r["episodes"]), _fmt(r["SR"], 1), _fmt(r["baseline_SR"], 1), str(r["won"]),
-              str(r["lost"]), f"{r['p']:.3f}", str(r["both"]), _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1),
+              str(r["lost"]), f"{r['p']:.3f}" if r["p"] >= 0.001 else "< 0.001", str(r["both"]), _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1),
               f"{r['faster']} / {r['slower']}"] for r in rows])
         lines.append("")
     return "\n".join(lines)
