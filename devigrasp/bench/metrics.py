@@ -139,7 +139,7 @@ def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> 
         if r["policy"] in runs:
             runs[r["policy"]][tuple(r[f] for f in EPISODE_FIELDS)] = r
     keys = sorted(set(runs[policy]) & set(runs[baseline]), key=lambda k: tuple(map(str, k)))
-    won = lost = faster = slower = 0
+    wins_a = wins_b = won = lost = faster = slower = 0
     both: list[tuple[int, int]] = []
     for k in keys:
         a, b = runs[policy][k], runs[baseline][k]
@@ -148,6 +148,7 @@ def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> 
                 raise ValueError(f"episode {dict(zip(EPISODE_FIELDS, k))}: {policy} ran {f} {a[f]!r}, "
                                  f"{baseline} ran {b[f]!r}; the records are not of the same episodes")
         sa, sb = bool(a["success"]) and not a.get("error"), bool(b["success"]) and not b.get("error")
+        wins_a, wins_b = wins_a + sa, wins_b + sb
         won += sa and not sb
         lost += sb and not sa
         if sa and sb:
@@ -155,8 +156,6 @@ def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> 
             faster += a["steps"] < b["steps"]
             slower += a["steps"] > b["steps"]
     n = len(keys)
-    wins_a = sum(bool(runs[policy][k]["success"]) and not runs[policy][k].get("error") for k in keys)
-    wins_b = sum(bool(runs[baseline][k]["success"]) and not runs[baseline][k].get("error") for k in keys)
     return {
         "policy": policy, "baseline": baseline, "episodes": n,
         "SR": 100.0 * wins_a / n if n else None, "baseline_SR": 100.0 * wins_b / n if n else None,

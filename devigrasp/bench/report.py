@@ -140,7 +140,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
 
 def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies: Sequence[str]) -> str:
     """The paired section of ``table.md``: each of ``policies`` against ``baseline`` on the
-    episodes both ran, per (level, terrain, objects). Raises ``ValueError`` naming the policies
+    episodes both ran, per (level, terrain, objects); a policy that shares no episode with
+    ``baseline`` in a cell gets no row there. Raises ``ValueError`` naming the policies
     present where ``baseline`` ran nowhere."""
     present = list(dict.fromkeys(r["policy"] for r in records))
     if baseline not in present:
@@ -162,8 +163,8 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
             ["Policy", "Episodes", "SR (%)", f"{baseline} SR (%)", "Won", "Lost", "p", "Both succeed",
              "Median steps", f"{baseline} median steps", "Faster / slower"],
             [[r["policy"], str(r["episodes"]), _fmt(r["SR"], 1), _fmt(r["baseline_SR"], 1), str(r["won"]),
-              str(r["lost"]), f"{r['p']:.3f}" if r["p"] >= 0.001 else "< 0.001", str(r["both"]), _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1),
-              f"{r['faster']} / {r['slower']}"] for r in rows])
+              str(r["lost"]), f"{r['p']:.3f}" if r["p"] >= 0.001 else "< 0.001", str(r["both"]),
+              _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1), f"{r['faster']} / {r['slower']}"] for r in rows])
         lines.append("")
     return "\n".join(lines)
 
@@ -282,8 +283,7 @@ def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = Fa
     rows = summarize(records, order)
     text = render_table(rows, cell_errors(records))
     if paired is not None:
-        present = [p for p in order["policy"] if any(r["policy"] == p for r in records)]
-        text = text + "\n" + render_paired(records, paired, present)
+        text = text + "\n" + render_paired(records, paired, order["policy"])
     paths = write_summary(out, rows)
     table = out / "table.md"
     table.write_text(text)
