@@ -371,3 +371,19 @@ def test_learned_policies_without_torch_fail_before_any_episode(tmp_path, monkey
     with pytest.raises(BenchConfigError, match=r"teacher needs torch.*\.\[learn\]"):
         BenchConfig(policies="oracle,teacher", levels="none")
     BenchConfig(policies="oracle", levels="none")  # classical policies do not
+
+
+def test_read_records_keeps_the_first_of_each_key_with_one_warning(tmp_path):
+    import warnings
+
+    lines = [{"key": f"k{i % 3}", "n": i} for i in range(7)] + [{"no": "key"}]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        records = read_records(tmp_path)
+    assert [r["n"] for r in records] == [0, 1, 2]
+    texts = [str(w.message) for w in caught]
+    assert len(texts) == 2, texts  # the bad line, then all four repeats in one
+    assert any("not an episode record" in t for t in texts)
+    assert any(":4: episode k0 is listed twice and 3 more (lines up to 7); the first of each is kept" in t
+               for t in texts)

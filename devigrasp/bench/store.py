@@ -37,6 +37,7 @@ def _scan(data: bytes, source: Path) -> tuple[list[dict[str, Any]], int]:
     end = data.rfind(b"\n") + 1  # everything after the last newline is a torn write
     records: list[dict[str, Any]] = []
     seen: set[str] = set()
+    twice: list[tuple[int, str]] = []
     for n, line in enumerate(data[:end].splitlines(), 1):
         if not line.strip():
             continue
@@ -47,10 +48,15 @@ def _scan(data: bytes, source: Path) -> tuple[list[dict[str, Any]], int]:
             warnings.warn(f"{source}:{n}: not an episode record, ignored", stacklevel=3)
             continue
         if key in seen:
-            warnings.warn(f"{source}:{n}: episode {key} is listed twice; the first is kept", stacklevel=3)
+            twice.append((n, key))
             continue
         seen.add(key)
         records.append(rec)
+    if twice:  # one warning for all of them: a merged file can repeat hundreds
+        n, key = twice[0]
+        more = f" and {len(twice) - 1} more (lines up to {twice[-1][0]})" if len(twice) > 1 else ""
+        warnings.warn(f"{source}:{n}: episode {key} is listed twice{more}; the first of each is kept",
+                      stacklevel=3)
     return records, end
 
 
