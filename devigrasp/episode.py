@@ -77,11 +77,26 @@ class EpisodeOutcome:
     log: list = field(default_factory=list)
     object: str = ""
     category: str = ""
+    # pose error (``bench.pose.POSE_FIELDS``, ``PoseErrorTracker``): of the object pose the
+    # policy committed to at its first final advance [mm, deg], its mean over the approach
+    # [mm], the final advances started; ``None`` where the policy does not expose them
+    pose_err_mm: float | None = None
+    yaw_err_deg: float | None = None
+    pose_err_approach_mm: float | None = None
+    commits: int | None = None
+
+    @property
+    def pose(self) -> dict:
+        """The ``bench.pose.POSE_FIELDS`` of the episode."""
+        from .bench.pose import POSE_FIELDS
+
+        return {k: getattr(self, k) for k in POSE_FIELDS}
 
 
 def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None = None,
                      max_steps: int | None = None, recorder=None) -> EpisodeOutcome:
     """Reset ``task`` to episode ``seed`` and let ``policy`` drive it to the end."""
+    from .bench.pose import PoseErrorTracker
     from .grasps import grasps_for
     from .world.objects import object_com
 
@@ -93,12 +108,14 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     actions = []
     policy_s = 0.0
     result = None
+    pose = PoseErrorTracker()
     if recorder is not None:
         recorder.add(task, obs, policy)
     for _ in range(limit):
         t0 = time.perf_counter()
         a = policy.act(obs)
         policy_s += time.perf_counter() - t0
+        pose.observe(policy, obs.object_pose_world)  # the truth of the view the policy acted on
         actions.append(a)
         result = task.step(a)
         obs = result.observation
@@ -119,7 +136,8 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
         "step_ms": 1e3 * wall / max(1, steps),
     }
     return EpisodeOutcome(success, steps, reason, np.array(actions).reshape(-1, 9), timings,
-                          list(getattr(policy, "log", [])), task.object_spec.name, task.object_spec.category)
+                          list(getattr(policy, "log", [])), task.object_spec.name, task.object_spec.category,
+                          **pose.result())
 
 
 def run_episode(spec):
@@ -138,7 +156,7 @@ def run_episode(spec):
     return EpisodeResult(
         success=out.success, steps=out.steps, failure_reason=out.failure_reason, actions=out.actions,
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,
-        extra={"log": out.log[-20:]},
+        extra={"log": out.log[-20:]}, **out.pose,
     )
 
 

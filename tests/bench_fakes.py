@@ -4,7 +4,8 @@ runner's workers import them; the tests directory is on ``sys.path`` under pytes
 
 - ``fake_episode``: success with probability ``SUCCESS[level] + BONUS[policy]``, drawn from
   the spec's seed; failures are ``timeout`` (max_steps steps) or ``fell``/``object_fallen``
-  (fewer); actions are a seeded random walk, so AS-L1 is computed by ``metrics.as_l1``.
+  (fewer); actions are a seeded random walk, so AS-L1 is computed by ``metrics.as_l1``;
+  the ``ESTIMATORS`` carry pose errors, the others none.
 - ``failing_episode``: ``fake_episode``, but raises for every index ≡ 3 (mod 4).
 - ``nan_episode``: returns a NaN AS-L1 (``EpisodeResult`` refuses it) for odd indices.
 - ``slow_episode``: ``fake_episode`` after a fixed amount of single-threaded numpy work
@@ -26,6 +27,8 @@ from devigrasp.bench.perf import busy_work
 
 SUCCESS = {"none": 0.9, "easy": 0.7, "medium": 0.5, "difficult": 0.35, "hard": 0.2}
 BONUS = {"oracle": 0.1, "thm": 0.05}
+ESTIMATORS = ("raw", "ema", "kalman", "thm")
+"""Policies whose fake episodes carry pose errors (``bench.pose.POSE_FIELDS``; 80 % commit)."""
 
 
 def _rng(spec: EpisodeSpec) -> np.random.Generator:
@@ -42,8 +45,14 @@ def fake_episode(spec: EpisodeSpec) -> EpisodeResult:
         reason = str(rng.choice(["timeout", "timeout", "fell", "object_fallen"]))
         steps = spec.max_steps if reason == "timeout" else int(rng.integers(10, spec.max_steps))
     actions = np.clip(np.cumsum(rng.normal(0.0, 0.1, (steps, 9)), axis=0), -1, 1)
+    pose = {}
+    if spec.policy in ESTIMATORS:  # drawn last: the outcome above is what it was without them
+        committed = rng.random() < 0.8
+        pose = {"pose_err_approach_mm": float(rng.uniform(5, 60)), "commits": int(committed) + int(rng.random() < 0.2)}
+        if committed:
+            pose.update(pose_err_mm=float(rng.uniform(1, 40)), yaw_err_deg=float(rng.uniform(0, 20)))
     return EpisodeResult(success=success, steps=steps, failure_reason=reason, actions=actions,
-                         timings={"fake": 0.0})
+                         timings={"fake": 0.0}, **pose)
 
 
 def failing_episode(spec: EpisodeSpec) -> EpisodeResult:

@@ -119,3 +119,68 @@ def test_report_paired_section(tmp_path):
     assert "| student | 4 | 50.0 | 75.0 | 1 | 2 | 1.000 | 1 | 100.0 | 110.0 | 1 / 0 |" in text
     with pytest.raises(ValueError, match="policies present: student, thm"):
         render_paired(records, "oracle", ["student", "thm"])
+
+
+# ------------------------------------------------------------------------------- pose error
+
+
+def test_pose_error_medians_by_hand():
+    pose = [(True, 4.0, 1.0, 10.0), (False, 8.0, 3.0, 20.0), (True, 30.0, 7.0, 12.0), (False, None, None, 40.0)]
+    records = [{**rec(s, 60), "pose_err_mm": mm, "yaw_err_deg": deg, "pose_err_approach_mm": app, "commits": 1}
+               for s, mm, deg, app in pose]
+    records.append(rec(False, 150))                              # an old record: no pose keys at all
+    records.append({**rec(False, 0, error=True), "pose_err_mm": 99.0})  # errored: left out
+    agg = aggregate(records)
+    assert agg["pose_err_mm"] == pytest.approx(8.0)              # median of 4, 8, 30
+    assert agg["yaw_err_deg"] == pytest.approx(3.0)              # median of 1, 3, 7
+    assert agg["pose_err_approach_mm"] == pytest.approx(16.0)    # median of 10, 20, 12, 40: (12 + 20) / 2
+    rows = summarize(records + [rec(True, 50, policy="oracle")])
+    assert [tuple(r) for r in rows] == [SUMMARY_FIELDS] * 2
+    oracle = next(r for r in rows if r["policy"] == "oracle")
+    assert oracle["pose_err_mm"] is None and oracle["yaw_err_deg"] is None and oracle["pose_err_approach_mm"] is None
+
+
+def test_records_without_pose_fields_aggregate_to_null():
+    agg = aggregate([rec(True, 40), rec(False, 150), {**rec(True, 50), "pose_err_mm": None}])
+    assert agg["pose_err_mm"] is None and agg["yaw_err_deg"] is None and agg["pose_err_approach_mm"] is None
+    assert agg["SR"] == pytest.approx(200 / 3)
+
+
+def test_report_pose_columns(tmp_path):
+    import csv
+    import json
+
+    from devigrasp.bench.report import render_table, write_summary
+
+    base = {"terrain": "flat", "objects": "seen", "episodes": 10, "SR": 50.0, "AES": 90.0, "ASTS": 60.0, "AS_L1": 0.3}
+    none = {"pose_err_mm": None, "yaw_err_deg": None, "pose_err_approach_mm": None}
+    rows = [{**base, **none, "policy": "oracle", "level": "easy"},
+            {**base, "policy": "thm", "level": "easy", "pose_err_mm": 12.34, "yaw_err_deg": 3.21,
+             "pose_err_approach_mm": 25.0},
+            {**base, **none, "policy": "thm", "level": "hard", "pose_err_approach_mm": 40.0}]
+    table = render_table(rows)
+    # Table 2 keeps its four columns per level; the pose errors follow in a section of their own
+    assert "| Policy | Easy AES ↓ | Easy ASTS ↓ | Easy AS-L1 ↓ | Easy SR (%) ↑ | Hard AES ↓" in table
+    section = table.split("### Pose error — terrain flat, objects seen")[1]
+    assert ("| Policy | Easy pose err mm / yaw° ↓ | Easy approach mm ↓ | Hard pose err mm / yaw° ↓ "
+            "| Hard approach mm ↓ |") in section
+    assert "| thm | 12.3 / 3.2 | 25.0 | – | 40.0 |" in section
+    assert "| oracle |" not in section                           # no estimate: no row
+    assert "Pose error" not in render_table([rows[0]])           # no estimator: no section
+    old = [{k: v for k, v in r.items() if k not in none} for r in rows]  # rows of an old summary
+    assert "| thm |" in render_table(old) and "Pose error" not in render_table(old)
+    write_summary(tmp_path, rows)
+    with open(tmp_path / "summary.csv") as f:
+        got = list(csv.DictReader(f))
+    assert tuple(got[0]) == SUMMARY_FIELDS
+    assert (got[0]["pose_err_mm"], got[1]["pose_err_mm"], got[1]["yaw_err_deg"]) == ("", "12.34", "3.21")
+    assert json.loads((tmp_path / "summary.json").read_text())[0]["pose_err_mm"] is None
+
+
+def test_episode_result_checks_pose_fields():
+    res = EpisodeResult(success=True, steps=3, pose_err_mm=5.0, yaw_err_deg=1.0, pose_err_approach_mm=9.0, commits=1)
+    assert (res.pose_err_mm, res.commits) == (5.0, 1)
+    with pytest.raises(ValueError, match="pose_err_mm"):
+        EpisodeResult(success=True, steps=3, pose_err_mm=float("nan"))
+    with pytest.raises(ValueError, match="commits"):
+        EpisodeResult(success=True, steps=3, commits=-1)

@@ -114,6 +114,41 @@ def test_serial_run_resume_and_summary(tmp_path):
         assert field in r0
 
 
+def test_pose_errors_reach_records_summary_and_table_and_old_records_still_report(tmp_path):
+    import statistics
+
+    from devigrasp.bench.pose import POSE_FIELDS
+    from devigrasp.bench.report import write_report
+
+    out = tmp_path / "pose"
+    run_bench(config(policies="oracle,thm", levels="easy", episodes=8, seeds="0"), out, quiet=True)
+    records = read_records(out)
+    assert all(k in r for r in records for k in POSE_FIELDS)
+    assert all(r[k] is None for r in records if r["policy"] == "oracle" for k in POSE_FIELDS)
+    thm = [r for r in records if r["policy"] == "thm"]
+    committed = [r for r in thm if r["pose_err_mm"] is not None]
+    assert committed  # 80 % of the fake estimator episodes commit
+    rows = {r["policy"]: r for r in json.loads((out / "summary.json").read_text())}
+    assert rows["thm"]["pose_err_mm"] == pytest.approx(statistics.median(r["pose_err_mm"] for r in committed))
+    assert rows["thm"]["yaw_err_deg"] == pytest.approx(statistics.median(r["yaw_err_deg"] for r in committed))
+    assert rows["thm"]["pose_err_approach_mm"] == pytest.approx(
+        statistics.median(r["pose_err_approach_mm"] for r in thm))
+    assert rows["oracle"]["pose_err_mm"] is None and rows["oracle"]["yaw_err_deg"] is None
+    table = (out / "table.md").read_text()
+    section = table.split("### Pose error — terrain flat, objects seen")[1].split("\n## ")[0]
+    assert "| thm | " in section and "| oracle |" not in section
+    # a results folder written before the pose errors existed: no such keys, still reports (null)
+    lines = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    (out / "episodes.jsonl").write_text("".join(
+        json.dumps({k: v for k, v in r.items() if k not in POSE_FIELDS}) + "\n" for r in lines))
+    write_report(out, plots=False, quiet=True, paired="oracle")
+    rows = json.loads((out / "summary.json").read_text())
+    assert all(tuple(r) == SUMMARY_FIELDS and r["pose_err_mm"] is None for r in rows)
+    table = (out / "table.md").read_text()
+    assert "Pose error" not in table and "## Paired against oracle" in table
+    assert (out / "summary.csv").read_text().splitlines()[1].endswith(",,,")
+
+
 def test_pool_gives_the_serial_records_on_long_lived_workers(tmp_path):
     serial = run_bench(config(), tmp_path / "serial", quiet=True, report=False)
     pooled = run_bench(config(), tmp_path / "pool", workers=2, quiet=True, report=False)

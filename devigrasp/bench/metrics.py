@@ -5,6 +5,11 @@
 - ASTS: mean length over successful episodes (``None`` when there is none).
 - AS-L1: mean over episodes of the per-episode mean ‖a_t − a_{t−1}‖₁ of consecutive
   normalized actions (``as_l1``).
+- Pose error (estimator policies, ``bench.pose``): ``pose_err_mm`` and ``yaw_err_deg``, the
+  median over the episodes that committed to a pose of the error of the pose committed to
+  at the first final advance (yaw modulo the object's symmetry); ``pose_err_approach_mm``,
+  the median of the episodes' mean position error over the approach. ``None`` where no
+  episode has it (policies that report no estimate; records older than these keys).
 
 An *errored* episode (the episode function raised, its worker died, or it returned
 something unusable) is recorded with ``"error": true``. It counts as a failure in SR and in
@@ -29,8 +34,12 @@ import numpy as np
 CELL_FIELDS = ("policy", "level", "terrain", "objects")
 """A summary row is one (policy, level, terrain, objects) cell, pooled over seeds."""
 
-SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "AES", "ASTS", "AS_L1")
+SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "AES", "ASTS", "AS_L1",
+                  "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Keys of a ``summary.json`` row, in order (DESIGN §8)."""
+
+POSE_METRICS = ("pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
+"""Summary keys that are the median of the episode record's key of the same name."""
 
 
 def as_l1(actions: np.ndarray | Sequence[Sequence[float]]) -> float:
@@ -53,10 +62,11 @@ def as_l1(actions: np.ndarray | Sequence[Sequence[float]]) -> float:
 
 
 def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """``episodes``, ``errors``, ``SR`` [%], ``AES``, ``ASTS`` and ``AS_L1`` of some episode records.
+    """``episodes``, ``errors``, ``SR`` [%], ``AES``, ``ASTS``, ``AS_L1`` and the medians
+    ``POSE_METRICS`` of some episode records.
 
     Every value is ``None`` where there is nothing to average (no episode, no success, only
-    errored episodes).
+    errored episodes, no episode with a pose error).
     """
     recs = list(records)
     ok = [r for r in recs if not r.get("error")]
@@ -69,7 +79,13 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         "AES": float(np.mean([r["steps"] for r in ok])) if ok else None,
         "ASTS": float(np.mean([r["steps"] for r in wins])) if wins else None,
         "AS_L1": float(np.mean(l1)) if l1 else None,
+        **{k: _median(r.get(k) for r in ok) for k in POSE_METRICS},
     }
+
+
+def _median(values: Iterable[Any]) -> float | None:
+    got = [float(v) for v in values if v is not None]
+    return float(np.median(got)) if got else None
 
 
 def group(records: Iterable[Mapping[str, Any]], fields: Sequence[str]) -> dict[tuple, list[Mapping[str, Any]]]:

@@ -3,10 +3,13 @@
 Writes, from ``DIR/episodes.jsonl``:
 
 - ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, AES,
-  ASTS, AS_L1}`` (DESIGN §8; SR in percent, ASTS ``null`` without a success);
-  ``summary.csv``: the same rows.
+  ASTS, AS_L1, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8; SR in percent,
+  ASTS ``null`` without a success, the pose errors ``null`` without an estimator's episode);
+  ``summary.csv``: the same rows (empty fields for ``null``).
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
-  one per (terrain, object set); its complex-terrain layout (policy × terrain) for each level
+  one per (terrain, object set); after each, where estimator policies ran, their pose error
+  (per level: median committed pose error "mm / yaw°" and median approach error in mm); its
+  complex-terrain layout (policy × terrain) for each level
   run on more than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
   Best value per column in bold. With ``paired=BASELINE``, a last section compares every other
@@ -30,7 +33,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .metrics import SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
+from .metrics import POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
 
@@ -105,6 +108,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
         lines += _md_table(header, [[p] + [body[j][i] for j in range(len(cols))] for i, p in enumerate(pols)])
         counts = sorted({by[k]["episodes"] for k in by if k[2:] == (terrain, objects)})
         lines += ["", f"Episodes per cell: {', '.join(map(str, counts))}.", ""]
+        lines += _pose_section(by, pols, lv, terrain, objects)
     for level in levels:
         for objects in dict.fromkeys(o for _, o in groups):
             terrains = list(dict.fromkeys(k[2] for k in by if k[1] == level and k[3] == objects))
@@ -136,6 +140,36 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
         lines += [f"- {p} / {lvl} / {t} / {objects_label(o)}: {n}" for (p, lvl, t, o), n in errors.items()]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _pose_section(by: Mapping[tuple, Mapping[str, Any]], policies: Sequence[str], levels: Sequence[str],
+                  terrain: str, objects: str) -> list[str]:
+    """Pose errors of the policies that have any in (terrain, objects), per level; none
+    without such a policy."""
+    def cell(p, lvl):
+        return by.get((p, lvl, terrain, objects), {})
+
+    pols = [p for p in policies if any(cell(p, lvl).get(k) is not None for lvl in levels for k in POSE_METRICS)]
+    if not pols:
+        return []
+    lv = [lvl for lvl in levels if any(cell(p, lvl).get(k) is not None for p in pols for k in POSE_METRICS)]
+    lines = [f"### Pose error — terrain {terrain}, objects {objects_label(objects)}", "",
+             "Medians over the episodes: the error of the object pose committed to at the first final "
+             "advance (position mm / yaw degrees modulo the object's symmetry), over those that "
+             "committed; the episode's mean position error of the estimate over the approach before "
+             "it (mm). Policies without a pose estimate (oracle, learned) have no row.", ""]
+    header = ["Policy"] + [h for lvl in lv for h in (f"{lvl.capitalize()} pose err mm / yaw° ↓",
+                                                       f"{lvl.capitalize()} approach mm ↓")]
+    body = []
+    for p in pols:
+        row = [p]
+        for lvl in lv:
+            c = cell(p, lvl)
+            mm, deg = c.get("pose_err_mm"), c.get("yaw_err_deg")
+            row.append("–" if mm is None and deg is None else f"{_fmt(mm, 1)} / {_fmt(deg, 1)}")
+            row.append(_fmt(c.get("pose_err_approach_mm"), 1))
+        body.append(row)
+    return lines + _md_table(header, body) + [""]
 
 
 def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies: Sequence[str]) -> str:
@@ -267,7 +301,7 @@ def write_summary(out: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:
     with open(cs, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
         w.writeheader()
-        w.writerows({k: ("" if r[k] is None else r[k]) for k in SUMMARY_FIELDS} for r in rows)
+        w.writerows({k: ("" if r.get(k) is None else r[k]) for k in SUMMARY_FIELDS} for r in rows)
     return [js, cs]
 
 

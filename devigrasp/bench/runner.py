@@ -46,6 +46,7 @@ from typing import Any
 
 from ..paths import ASSETS_DIR
 from .metrics import summarize
+from .pose import POSE_FIELDS
 from .spec import (
     DEFAULT_EPISODE_FN,
     DEFAULT_MAX_STEPS,
@@ -282,12 +283,22 @@ def execute(fn: Callable[[EpisodeSpec], EpisodeResult], spec: EpisodeSpec, entry
             "wall_time_s": float(res.wall_time_s if res.wall_time_s is not None else wall),
             "timings": {str(k): float(v) for k, v in res.timings.items()},
             "extra": dict(res.extra), "error": False,
+            **_pose_fields(res),
         }
         _check_json(record)
         return record
     except Exception as exc:  # noqa: BLE001 - QP failure, NaN, PyBullet error: recorded, run goes on
         return error_record(spec, entry, f"error:{type(exc).__name__}", f"{type(exc).__name__}: {exc}",
                             time.perf_counter() - t0, traceback.format_exc())
+
+
+def _pose_fields(res: EpisodeResult) -> dict[str, Any]:
+    """The result's ``POSE_FIELDS`` as JSON numbers (``null`` where not measured)."""
+    out: dict[str, Any] = {}
+    for k in POSE_FIELDS:
+        v = getattr(res, k)
+        out[k] = None if v is None else int(v) if k == "commits" else float(v)
+    return out
 
 
 def _check_json(record: Mapping[str, Any]) -> None:

@@ -246,6 +246,9 @@ class EpisodeResult:
     when left ``None``. wall_time_s: the episode's own wall time [s] (the runner measures
     it when left ``None``). timings: optional per-part wall times [s], e.g.
     ``{"physics": 3.1, "perception": 0.4}``. extra: any other JSON-able per-episode data.
+    pose_err_mm, yaw_err_deg, pose_err_approach_mm, commits: an estimator policy's pose error
+    (``bench.pose.POSE_FIELDS``, DESIGN §6), ``None`` where not measured; stored as top-level
+    keys of the episode's record.
     """
 
     success: bool
@@ -259,6 +262,10 @@ class EpisodeResult:
     wall_time_s: float | None = None
     timings: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    pose_err_mm: float | None = None
+    yaw_err_deg: float | None = None
+    pose_err_approach_mm: float | None = None
+    commits: int | None = None
 
     def __post_init__(self) -> None:
         if self.as_l1 is None and self.actions is not None:
@@ -271,3 +278,9 @@ class EpisodeResult:
             raise ValueError(f"a successful episode has failure_reason {self.failure_reason!r}")
         if self.steps < 0:
             raise ValueError(f"negative step count {self.steps}")
+        for name in ("pose_err_mm", "yaw_err_deg", "pose_err_approach_mm"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.commits is not None and self.commits < 0:
+            raise ValueError(f"negative commits {self.commits}")
