@@ -1,0 +1,951 @@
+"""Pose of a known rigid object resting on a plane, from segmented depth (DESIGN §10).
+
+A robot that knows *which* object it looks at (its mesh) can do better than the centre of
+the visible surface: :func:`estimate_pose` fits the model's silhouette to the target masks
+of one or several calibrated views, uses the depth where it agrees with the model, and lets
+a support plane (the table top seen around the object) fix the height, roll and pitch. What
+is left to fit is ``(x, y, yaw)`` of an upright object.
+
+The fit works on pixel *rays*, each a hinge constraint on the model placed at the candidate
+pose:
+
+- a target pixel's ray must pass through the model (*coverage*);
+- a pixel that shows the background behind the object must miss it (*free space*); a pixel
+  with no depth (removed by dropout or occlusion) or with something nearer than the object
+  (the robot's own jaws) says nothing, so a removed rectangle of the silhouette or an
+  occluder in front does not pull the fit;
+- a target pixel's depth point must lie on the model's surface, used only when the view's
+  depth agrees with the silhouette fit (at 30 % depth noise it does not, and is ignored).
+
+How far a ray misses the model is read from a 2-D distance field of the model's footprint
+at a few heights (the object is upright), so every residual is in metres and smooth in the
+pose; :func:`scipy.optimize.least_squares` solves it from a few starting yaws (fewer for a
+symmetric model, one for a model free about the vertical).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import _validate as _v
+from .errors import InvalidInputError, InvalidTypeError, PerceptionError
+from .frame import MAX_VALID_DEPTH, CameraFrame
+
+__all__ = [
+    "SYMMETRIES",
+    "ObjectModel",
+    "PoseError",
+    "PoseMeasurement",
+    "SupportPlane",
+    "estimate_pose",
+    "estimate_support",
+    "pose_error",
+    "symmetry_period",
+]
+
+SYMMETRIES = ("none", "180", "90", "free")
+"""Rotational symmetry of a model about its vertical axis: none, a half turn, a quarter
+turn, or any angle (balls, bowls, round cups and bottles)."""
+
+
+class PoseError(PerceptionError, ValueError):
+    """A model or pose problem that is not a bad argument type (e.g. a mesh with no faces)."""
+
+
+def symmetry_period(symmetry: str) -> float:
+    """Yaw period [rad] of a symmetry: 2π, π, π/2, or 0 for ``"free"``."""
+    if symmetry not in SYMMETRIES:
+        raise InvalidInputError(f"unknown symmetry {symmetry!r}; valid: {', '.join(SYMMETRIES)}")
+    return {"none": 2 * math.pi, "180": math.pi, "90": math.pi / 2, "free": 0.0}[symmetry]
+
+
+def pose_error(T_est, T_true, symmetry: str = "none") -> tuple[float, float]:
+    """(position error [mm], yaw error [deg] modulo the model's symmetry) between two 4×4
+    object poses. The yaw error of a ``"free"`` model is 0."""
+    T_est = np.asarray(T_est, float)
+    T_true = np.asarray(T_true, float)
+    if T_est.shape != (4, 4) or T_true.shape != (4, 4):
+        raise InvalidInputError(f"poses must be 4x4, got {T_est.shape} and {T_true.shape}")
+    d = 1e3 * float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    period = symmetry_period(symmetry)
+    if period == 0.0:
+        return d, 0.0
+    yaw_e = math.atan2(T_est[1, 0], T_est[0, 0])
+    yaw_t = math.atan2(T_true[1, 0], T_true[0, 0])
+    e = (yaw_e - yaw_t + 0.5 * period) % period - 0.5 * period
+    return d, abs(math.degrees(e))
+
+
+# ------------------------------------------------------------------------------------ model
+
+_CELL = 0.0015
+"""[m] grid cell of the footprint distance fields (a 96×54 view's pixel is ≥ 4 mm at 0.3 m)."""
+_SLICES = 14
+"""Horizontal cross-sections of the model; the top one sits at its full height."""
+
+
+def _rasterize_section(vertices, faces, h: float, x0: float, y0: float, shape) -> np.ndarray:
+    """Filled outer outline (uint8 0/1) of the model's cross-section at height ``h``."""
+    import cv2
+
+    tri = vertices[faces]  # (F, 3, 3)
+    z = tri[:, :, 2] - h
+    above = z > 0
+    n_above = above.sum(axis=1)
+    cut = (n_above > 0) & (n_above < 3)
+    img = np.zeros(shape, np.uint8)
+    if not cut.any():
+        return img
+    t, zc = tri[cut], z[cut]
+    pts = []
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        za, zb = zc[:, a], zc[:, b]
+        crosses = (za > 0) != (zb > 0)
+        s = np.where(crosses, za / np.where(crosses, za - zb, 1.0), np.nan)
+        p = t[:, a, :2] + s[:, None] * (t[:, b, :2] - t[:, a, :2])
+        pts.append(p)
+    pts = np.stack(pts, axis=1)  # (F', 3, 2): two of three are finite per triangle
+    segs = []
+    for row in pts:
+        ok = np.isfinite(row[:, 0])
+        if ok.sum() == 2:
+            segs.append(row[ok])
+    if not segs:
+        return img
+    segs = np.asarray(segs)
+    px = np.round(((segs - [x0, y0]) / _CELL) * 16).astype(np.int32)  # 4-bit sub-pixel
+    for a, b in px:
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 1, 1, cv2.LINE_8, 4)
+    contours, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(img, contours, -1, 1, thickness=cv2.FILLED)
+    return img
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectModel:
+    """A known rigid object: its surface in the object frame (z up, z = 0 the resting face)
+    and its symmetry about the vertical.
+
+    Build it with :meth:`from_mesh` (vertices and triangles) or :meth:`from_pieces` (convex
+    pieces, e.g. a collision decomposition). Construction precomputes the footprint's
+    signed distance at ``_SLICES`` heights (a few ms for a library object).
+
+    Attributes:
+        vertices: (V, 3) float64 [m]; faces: (F, 3) int64.
+        symmetry: one of :data:`SYMMETRIES` (``"auto"`` at construction: detected from the
+            cross-sections).
+        name: for messages.
+        size: (3,) bounding-box extent [m]; height: size[2]; radius: largest horizontal
+            distance of a vertex from the vertical axis [m].
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    symmetry: str = "auto"
+    name: str = ""
+    size: np.ndarray = field(init=False, repr=False)
+    height: float = field(init=False, repr=False)
+    radius: float = field(init=False, repr=False)
+    _grid: np.ndarray = field(init=False, repr=False)
+    _sdf: np.ndarray = field(init=False, repr=False)
+    _heights: np.ndarray = field(init=False, repr=False)
+    _origin: np.ndarray = field(init=False, repr=False)
+    _samples: np.ndarray = field(init=False, repr=False)
+    _surface: np.ndarray = field(init=False, repr=False)
+    _tree: object = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        V = np.asarray(self.vertices)
+        F = np.asarray(self.faces)
+        if V.dtype.kind not in "fiu" or V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 4:
+            raise InvalidInputError(f"model vertices must be an (V, 3) real array with V >= 4, got shape {V.shape}")
+        if F.ndim != 2 or F.shape[1] != 3 or F.shape[0] < 4 or F.dtype.kind not in "iu":
+            raise PoseError(
+                f"model {self.name!r} needs at least 4 triangular faces as an (F, 3) integer array, got shape {F.shape}")
+        V = V.astype(np.float64)
+        if not np.isfinite(V).all():
+            raise InvalidInputError(f"model {self.name!r} has non-finite vertices")
+        if F.min() < 0 or F.max() >= len(V):
+            raise InvalidInputError(f"model {self.name!r} faces index vertices outside 0..{len(V) - 1}")
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        size = hi - lo
+        if size.min() <= 1e-4 or size.max() > 5.0:
+            raise InvalidInputError(f"model {self.name!r} extent {size.tolist()} m must be within (0.1 mm, 5 m)")
+        if abs(lo[2]) > 1e-3 * max(1.0, size[2]) and lo[2] != 0:
+            # the object frame rests on z = 0; a mesh elsewhere is moved down to it
+            V = V - [0.0, 0.0, lo[2]]
+            lo, hi = V.min(axis=0), V.max(axis=0)
+        set_(self, "vertices", V)
+        set_(self, "faces", F.astype(np.int64))
+        set_(self, "size", size)
+        set_(self, "height", float(hi[2]))
+        set_(self, "radius", float(np.max(np.hypot(V[:, 0], V[:, 1]))))
+        margin = 0.03
+        x0, y0 = lo[0] - margin, lo[1] - margin
+        nx = int(math.ceil((size[0] + 2 * margin) / _CELL)) + 1
+        ny = int(math.ceil((size[1] + 2 * margin) / _CELL)) + 1
+        H = float(hi[2])
+        heights = np.linspace(min(5e-4, 0.05 * H), H - min(5e-4, 0.05 * H), _SLICES)
+        import cv2
+
+        grid = np.empty((_SLICES, ny, nx, 3), np.float32)
+        filled = []
+        for k, h in enumerate(heights):
+            occ = _rasterize_section(V, self.faces, float(h), x0, y0, (ny, nx))
+            filled.append(occ)
+            inside = cv2.distanceTransform(occ, cv2.DIST_L2, 5)
+            outside = cv2.distanceTransform(1 - occ, cv2.DIST_L2, 5)
+            sdf = np.where(occ > 0, -(inside - 0.5), outside - 0.5) * _CELL
+            gy, gx = np.gradient(sdf, _CELL)
+            grid[k, :, :, 0] = sdf
+            grid[k, :, :, 1] = gx
+            grid[k, :, :, 2] = gy
+        if not any(o.any() for o in filled):
+            raise PoseError(f"model {self.name!r} has no closed cross-section: is it a surface mesh with faces?")
+        set_(self, "_grid", grid)
+        set_(self, "_sdf", np.ascontiguousarray(grid[..., :1]))
+        set_(self, "_heights", heights)
+        set_(self, "_origin", np.array([x0, y0]))
+        surface = _sample_surface(V, self.faces, spacing=0.002)
+        rng = np.random.default_rng(0)
+        set_(self, "_samples", surface[rng.choice(len(surface), size=min(len(surface), 400), replace=False)])
+        from scipy.spatial import cKDTree
+
+        set_(self, "_surface", surface)
+        set_(self, "_tree", cKDTree(surface))
+        sym = self.symmetry
+        if sym == "auto":
+            sym = _detect_symmetry(filled, x0, y0)
+        elif sym not in SYMMETRIES:
+            raise InvalidInputError(f"unknown symmetry {sym!r}; valid: auto, {', '.join(SYMMETRIES)}")
+        set_(self, "symmetry", sym)
+
+    @classmethod
+    def from_mesh(cls, vertices, faces, symmetry: str = "auto", name: str = "") -> "ObjectModel":
+        """A model from a triangle mesh in the object frame (a trimesh's ``vertices, faces``)."""
+        return cls(np.asarray(vertices), np.asarray(faces), symmetry=symmetry, name=name)
+
+    @classmethod
+    def from_pieces(cls, pieces: Sequence, symmetry: str = "auto", name: str = "") -> "ObjectModel":
+        """A model from convex pieces, each an (N, 3) point set in the object frame (hulled)."""
+        from scipy.spatial import ConvexHull
+
+        Vs, Fs, n = [], [], 0
+        for i, p in enumerate(pieces):
+            p = np.asarray(p, float)
+            if p.ndim != 2 or p.shape[1] != 3 or len(p) < 4:
+                raise InvalidInputError(f"piece {i} must be an (N >= 4, 3) point array, got shape {p.shape}")
+            hull = ConvexHull(p)
+            Vs.append(p)
+            Fs.append(hull.simplices + n)
+            n += len(p)
+        if not Vs:
+            raise PoseError("from_pieces needs at least one convex piece")
+        return cls(np.vstack(Vs), np.vstack(Fs), symmetry=symmetry, name=name)
+
+    @property
+    def period(self) -> float:
+        """Yaw period [rad] of the symmetry (0 for ``"free"``)."""
+        return symmetry_period(self.symmetry)
+
+    def footprint_distance(self, xy, h) -> np.ndarray:
+        """Signed horizontal distance [m] of object-frame points ``xy`` (N, 2) at heights
+        ``h`` (N,) to the model's cross-section there (negative inside)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        h = np.asarray(h, float).reshape(-1)
+        k = np.clip(np.searchsorted(self._heights, h), 0, len(self._heights) - 1)
+        return self._lookup(xy, k)[:, 0]
+
+    def _lookup(self, q: np.ndarray, k: np.ndarray, grad: bool = True) -> np.ndarray:
+        """(N, 3) [sdf, d/dx, d/dy] (``grad``) or (N, 1) [sdf] at object-frame points q (N, 2)
+        in slices k (N,), bilinear; outside the grid, the edge value plus the distance to it."""
+        g = self._grid if grad else self._sdf
+        S, ny, nx, c = g.shape
+        fx = (q[:, 0] - self._origin[0]) * (1.0 / _CELL)
+        fy = (q[:, 1] - self._origin[1]) * (1.0 / _CELL)
+        cx = np.clip(fx, 0.0, nx - 1.001)
+        cy = np.clip(fy, 0.0, ny - 1.001)
+        ix = cx.astype(np.int64)
+        iy = cy.astype(np.int64)
+        tx = (cx - ix)[:, None]
+        ty = (cy - iy)[:, None]
+        base = (k * ny + iy) * nx + ix
+        flat = g.reshape(-1, c)
+        out = (flat[base] * (1 - tx) + flat[base + 1] * tx) * (1 - ty) + (flat[base + nx] * (1 - tx) + flat[base + nx + 1] * tx) * ty
+        ex, ey = fx - cx, fy - cy
+        if ex.any() or ey.any():
+            out[:, 0] += np.hypot(ex, ey) * _CELL
+        return out
+
+
+def _sample_surface(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
+    """Points on the triangles, about one per ``spacing``² of area (deterministic), plus the
+    vertices."""
+    tri = V[F]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    n = int(min(60000, max(200, area.sum() / spacing**2)))
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(F), size=n, p=area / area.sum()) if area.sum() > 0 else np.zeros(0, int)
+    a, b = rng.random((2, n))
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    t = tri[idx]
+    pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    return np.vstack([pts, V])
+
+
+def _detect_symmetry(filled: list, x0: float, y0: float) -> str:
+    """The largest symmetry about the object's vertical axis that its cross-sections keep:
+    after the turn no part of any cross-section lies more than 3 mm outside it (a mug's
+    handle does, a box's corners do for a turn of less than 90°)."""
+    import cv2
+
+    cx, cy = -x0 / _CELL, -y0 / _CELL
+    outside = [cv2.distanceTransform(1 - occ, cv2.DIST_L2, 5) for occ in filled]
+
+    def keeps(angle_deg: float) -> bool:
+        M = cv2.getRotationMatrix2D((cx, cy), angle_deg, 1.0)
+        for occ, dist in zip(filled, outside):
+            if not occ.any():
+                continue
+            rot = cv2.warpAffine(occ, M, occ.shape[::-1], flags=cv2.INTER_NEAREST)
+            if rot.sum() < 0.9 * occ.sum() or float(dist[rot > 0].max(initial=0.0)) * _CELL > 0.003:
+                return False
+        return True
+
+    if keeps(37.0) and keeps(71.0):
+        return "free"
+    if keeps(90.0):
+        return "90"
+    if keeps(180.0):
+        return "180"
+    return "none"
+
+
+# ----------------------------------------------------------------------------- support plane
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    """The horizontal surface an object rests on: world height [m] of its top, and the
+    spread [m] of the readings it came from (its std as an uncertainty)."""
+
+    height: float
+    spread: float = 0.002
+    n_points: int = 0
+
+    def __post_init__(self) -> None:
+        _v.real("height", self.height)
+        _v.real("spread", self.spread, lo=0.0)
+
+
+def _valid_depth(depth: np.ndarray) -> np.ndarray:
+    return np.isfinite(depth) & (depth > 0.0) & (depth <= MAX_VALID_DEPTH)
+
+
+def _rays(frame: CameraFrame, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) world directions of pixel centres (u, v), scaled so that camera z = 1."""
+    (fx, s, cx), (_, fy, cy), _ = frame.K
+    y = (v - cy) / fy
+    x = (u - cx - s * y) / fx
+    cam = np.stack([x, y, np.ones_like(x)], axis=1)
+    return cam @ frame.T_world_camera[:3, :3].T
+
+
+def estimate_support(frames: Sequence[CameraFrame] | CameraFrame, *, ring: int = 3,
+                     max_drop: float = 0.3) -> SupportPlane | None:
+    """The table top around the target, from the depth just outside its masks.
+
+    The ring of pixels 1–``ring`` px outside each target mask that lie lower than the
+    target's own points is, seen from above, the surface next to the object (degradations
+    touch only target pixels); the 75th percentile of their world heights, within
+    ``max_drop`` [m] below the target (not the floor past the table's edge), is its top.
+    None when no frame shows enough of it.
+    """
+    import cv2
+
+    frames = [frames] if isinstance(frames, CameraFrame) else list(frames)
+    heights = []
+    for f in frames:
+        if not isinstance(f, CameraFrame):
+            raise InvalidTypeError(f"frames must be CameraFrames, got {type(f).__name__}")
+        mask = f.mask
+        if np.count_nonzero(mask) < 6:
+            continue
+        k = 2 * ring + 1
+        band = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool) & ~mask
+        ok = _valid_depth(f.depth)
+        band &= ok & (f.depth < 3.0)
+        inner = mask & ok
+        if np.count_nonzero(band) < 6 or np.count_nonzero(inner) < 3:
+            continue
+        T = f.T_world_camera
+
+        def world_z(sel):
+            v, u = np.nonzero(sel)
+            d = f.depth[v, u].astype(np.float64)
+            return (_rays(f, u.astype(float), v.astype(float)) * d[:, None])[:, 2] + T[2, 3]
+
+        zb, zt = world_z(band), world_z(inner)
+        mid = float(np.median(zt))
+        low = zb[(zb < mid) & (zb > mid - max_drop)]
+        if low.size >= 4:
+            heights.append(low)
+    if not heights:
+        return None
+    z = np.concatenate(heights)
+    top = float(np.percentile(z, 75))
+    near = z[np.abs(z - top) < 0.02]
+    return SupportPlane(top, float(np.std(near)) if near.size > 1 else 0.002, int(z.size))
+
+
+# ----------------------------------------------------------------------------- measurement
+
+
+@dataclass(frozen=True, eq=False)
+class PoseMeasurement:
+    """One pose measurement of a known object (treat as read-only).
+
+    Attributes:
+        position: world position [m] of the object frame's origin (its base), (3,) float64.
+        yaw: [rad] about the world vertical, in [-period/2, period/2) of the model's
+            symmetry (0 for a model free about the vertical).
+        covariance: (4, 4) over (x, y, z, yaw) [m², rad²].
+        residual: RMS of the fit's constraint violations [m] (0: every ray agrees).
+        coverage: fraction of the model's expected silhouette that the masks show, in [0, 1].
+        valid: the fit converged on enough pixels; False measurements carry no pose.
+        n_pixels: target pixels used.
+        view: the view name (or ``"fused"`` for several frames), time: capture time [s].
+        symmetry: the model's symmetry.
+        reason: why the measurement is invalid ("" when valid).
+    """
+
+    position: np.ndarray | None
+    yaw: float
+    covariance: np.ndarray | None
+    residual: float
+    coverage: float
+    valid: bool
+    n_pixels: int = 0
+    view: str | int = ""
+    time: float = 0.0
+    symmetry: str = "none"
+    reason: str = ""
+
+    def pose(self) -> np.ndarray:
+        """4×4 world pose of the object frame (upright, at ``position``, turned by ``yaw``)."""
+        if not self.valid:
+            raise PoseError(f"an invalid measurement has no pose ({self.reason})")
+        T = np.eye(4)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:3, 3] = self.position
+        return T
+
+    def with_position(self, position) -> "PoseMeasurement":
+        """A copy at another position (e.g. with the localisation jitter of DESIGN §5)."""
+        import dataclasses
+
+        if position is None:
+            return dataclasses.replace(self, position=None, valid=False, reason="position removed")
+        return dataclasses.replace(self, position=_v.point3("position", position))
+
+    @staticmethod
+    def invalid(reason: str, view="", time: float = 0.0, symmetry: str = "none", n_pixels: int = 0):
+        return PoseMeasurement(None, 0.0, None, float("inf"), 0.0, False, n_pixels, view, time, symmetry, reason)
+
+
+# ------------------------------------------------------------------------------------- fit
+
+
+@dataclass
+class _Constraints:
+    """Per (ray, slice) crossings of one or several frames at the support height."""
+
+    W: np.ndarray  # (N, 2) world xy of the crossing
+    k: np.ndarray  # (N,) slice index
+    ray: np.ndarray  # (N,) ray id (hit entries only meaningful)
+    hit: np.ndarray  # (N,) bool: a target ray's crossing (else a free-space crossing)
+    delta: np.ndarray  # (N,) [m] half a pixel's footprint at the crossing
+    n_hit_rays: int
+    surf_W: np.ndarray  # (M, 2) target depth points' world xy
+    surf_k: np.ndarray  # (M,)
+    surf_delta: np.ndarray
+
+
+def _view_constraints(f: CameraFrame, model: ObjectModel, z0: float, centre: np.ndarray,
+                      ray_offset: int, use_depth: bool):
+    """Crossings of one frame's rays with the model's slices, for an object base at height
+    ``z0`` near the world xy ``centre`` (which bounds the rays considered)."""
+    import cv2
+
+    mask = f.mask
+    ok = _valid_depth(f.depth)
+    T = f.T_world_camera
+    cam = T[:3, 3]
+    R = T[:3, :3]
+    fx = float(f.K[0, 0])
+    H, W = mask.shape
+    heights = model._heights
+    zs = z0 + heights
+    reach = model.radius + 0.05
+    # pixels near the target: the mask, and a band around it that shows what lies behind
+    m8 = mask.astype(np.uint8)
+    near = cv2.dilate(m8, np.ones((5, 5), np.uint8)).astype(bool)
+    edge = near & ~cv2.erode(m8, np.ones((3, 3), np.uint8)).astype(bool)
+    interior = mask & ~edge
+    vv, uu = np.nonzero(interior)
+    if vv.size > 40:  # the interior only needs to be covered: a sample is enough
+        step = int(math.ceil(vv.size / 40))
+        vv, uu = vv[::step], uu[::step]
+    ev, eu = np.nonzero(edge)
+    v = np.concatenate([vv, ev]).astype(float)
+    u = np.concatenate([uu, eu]).astype(float)
+    is_mask = mask[v.astype(int), u.astype(int)]
+    d_obs = np.where(ok[v.astype(int), u.astype(int)], f.depth[v.astype(int), u.astype(int)], 0.0).astype(float)
+    bg = ~is_mask & (d_obs > 0)  # background pixels with a return; no return: says nothing
+    keep = is_mask | bg
+    u, v, is_mask, d_obs = u[keep], v[keep], is_mask[keep], d_obs[keep]
+    if u.size == 0:
+        return None
+    dirs = _rays(f, u, v)  # camera z = 1 per unit
+    # each ray sampled where it passes through the cylinder of the model's reach around
+    # ``centre`` and the model's height band: slices alone miss a level ray passing between them
+    c2 = cam[:2] - centre
+    dxy = dirs[:, :2]
+    A = (dxy**2).sum(axis=1)
+    B = 2 * (dxy @ c2)
+    Cc = c2 @ c2 - reach**2
+    disc = B * B - 4 * A * Cc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        t0 = np.where(A > 1e-12, (-B - sq) / (2 * A), 0.02)
+        t1 = np.where(A > 1e-12, (-B + sq) / (2 * A), 10.0)
+        tz0 = (z0 - cam[2]) / dirs[:, 2]
+        tz1 = (z0 + model.height - cam[2]) / dirs[:, 2]
+    tz_lo = np.where(np.isfinite(tz0), np.minimum(tz0, tz1), -np.inf)
+    tz_hi = np.where(np.isfinite(tz0), np.maximum(tz0, tz1), np.inf)
+    level = np.abs(dirs[:, 2]) < 1e-9
+    inside_band = (cam[2] >= z0) & (cam[2] <= z0 + model.height)
+    tz_lo = np.where(level, np.where(inside_band, -np.inf, np.inf), tz_lo)
+    tz_hi = np.where(level, np.where(inside_band, np.inf, -np.inf), tz_hi)
+    lo = np.maximum(np.maximum(t0, tz_lo), 0.02)
+    hi = np.minimum(t1, tz_hi)
+    ok_ray = (disc > 0) & (hi > lo)
+    if not ok_ray.any():
+        return None
+    norm = np.linalg.norm(dirs, axis=1)
+    n_s = np.clip(np.ceil((hi - lo) * norm / _RAY_STEP).astype(int) + 1, 2, _MAX_SAMPLES)
+    n_s = np.where(ok_ray, n_s, 0)
+    r_idx = np.repeat(np.arange(u.size), n_s)
+    frac = (np.arange(r_idx.size) - np.repeat(np.cumsum(n_s) - n_s, n_s)) / np.maximum(np.repeat(n_s, n_s) - 1, 1)
+    t = lo[r_idx] + frac * (hi[r_idx] - lo[r_idx])
+    P = cam + dirs[r_idx] * t[:, None]
+    k_idx = np.clip(np.rint((P[:, 2] - z0) / max(model.height, 1e-6) * (len(heights) - 1)).astype(np.int64),
+                    0, len(heights) - 1)
+    # free space: a background ray's sample in front of what the pixel shows
+    margin = 0.01
+    free = ~is_mask[r_idx] & (t < d_obs[r_idx] - margin)
+    hit = is_mask[r_idx]
+    sel = free | hit
+    r_idx, k_idx, t, P, hit = r_idx[sel], k_idx[sel], t[sel], P[sel], hit[sel]
+    delta = 0.5 * t / fx
+    Wxy = P[:, :2]
+    surf = np.zeros((0, 3))
+    if use_depth:
+        sm = is_mask & (d_obs > 0)
+        P = cam + dirs[sm] * d_obs[sm, None]
+        P[:, 2] -= z0
+        inb = (P[:, 2] > -0.01) & (P[:, 2] < model.height + 0.01)
+        inb &= np.hypot(P[:, 0] - centre[0], P[:, 1] - centre[1]) < reach
+        surf = P[inb]
+    n_target = int(np.count_nonzero(is_mask))
+    return (Wxy, k_idx, r_idx + ray_offset, hit, delta, u.size, surf, n_target)
+
+
+def _depth_is_clean(f: CameraFrame) -> bool:
+    """Neighbouring target depths differ by under 1 cm (robust std): depth noise of 5 %
+    of the range or more (every degraded level) makes a view's depth unusable for the fit."""
+    d = np.where(f.mask & _valid_depth(f.depth), f.depth.astype(np.float64), np.nan)
+    diffs = np.concatenate([(d[:, 1:] - d[:, :-1]).ravel(), (d[1:, :] - d[:-1, :]).ravel()])
+    diffs = diffs[np.isfinite(diffs)]
+    if diffs.size < 6:
+        return False
+    return 1.4826 * float(np.median(np.abs(diffs))) / math.sqrt(2.0) < 0.01
+
+
+_ROBUST_SCALE = 0.02
+"""[m] constraint violations beyond this weigh less (Cauchy): a stray segment or a wrong
+background reading cannot drag the fit."""
+_MIN_PIXELS = 4
+_GOOD_FIT = 0.003
+"""[m] RMS constraint violation of a fit that needs no other start."""
+_RAY_STEP = 0.01
+"""[m] spacing of the samples along a ray inside the model's reach."""
+_MAX_SAMPLES = 24
+
+
+class _Fit:
+    """The stacked constraints of one call and their residuals at a pose (x, y, yaw)."""
+
+    def __init__(self, parts, model: ObjectModel, free_yaw: bool):
+        self.model = model
+        self.free_yaw = free_yaw
+        W, k, ray, hit, delta = (np.concatenate([p[i] for p in parts]) for i in range(5))
+        self._set(W[hit], k[hit], delta[hit], ray[hit], W[~hit], k[~hit], delta[~hit])
+        # target depth points (x, y, height above the support): they lie on the surface
+        self.sP = np.concatenate([p[6] for p in parts]) if parts else np.zeros((0, 3))
+
+    @property
+    def n_terms(self) -> int:
+        return self.starts.size + self.fk.size + len(self.sP)
+
+    def _set(self, hW, hk, hd, hray, fW, fk, fd):
+        self.hW, self.hk, self.hd, self.hray = hW, hk, hd, hray
+        self.fW, self.fk, self.fd = fW, fk, fd
+        # hit entries grouped by ray (they come sorted by ray id)
+        if hray.size:
+            starts = np.flatnonzero(np.r_[True, hray[1:] != hray[:-1]])
+        else:
+            starts = np.zeros(0, np.int64)
+        self.starts = starts
+        self.group = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, hray.size])) if hray.size else starts
+
+    def pruned(self, x, band: float = 0.02) -> "_Fit":
+        """Drop the samples that stay inactive unless the pose moves by more than ``band``
+        [m]: free-space samples far outside the model, target-ray samples far deeper than
+        their ray's nearest approach."""
+        if self.starts.size:
+            s_h, _ = self._terms(self.hW, self.hk, x, False)
+            mins = np.minimum.reduceat(s_h, self.starts)
+            kh = s_h < mins[self.group] + band
+        else:
+            kh = np.zeros(0, bool)
+        s_f, _ = self._terms(self.fW, self.fk, x, False) if self.fk.size else (np.zeros(0), None)
+        kf = s_f < self.fd + band
+        import copy
+
+        out = copy.copy(self)
+        out._set(self.hW[kh], self.hk[kh], self.hd[kh], self.hray[kh], self.fW[kf], self.fk[kf], self.fd[kf])
+        return out
+
+    def _q(self, W, x):
+        c, s = math.cos(x[2]), math.sin(x[2])
+        a0, a1 = W[:, 0] - x[0], W[:, 1] - x[1]
+        return np.stack([c * a0 + s * a1, -s * a0 + c * a1], axis=1), c, s
+
+    def _terms(self, W, k, x, jac):
+        q, c, s = self._q(W, x)
+        if not jac:
+            return self.model._lookup(q, k, grad=False)[:, 0], None
+        g = self.model._lookup(q, k)
+        gx, gy = g[:, 1], g[:, 2]
+        # ∂q/∂px = (−c, s), ∂q/∂py = (−s, −c), ∂q/∂yaw = (q1, −q0)
+        J = np.stack([-gx * c + gy * s, -gx * s - gy * c, gx * q[:, 1] - gy * q[:, 0]], axis=1)
+        return g[:, 0], J
+
+    def residuals(self, x, jac: bool = False):
+        parts_r, parts_J = [], []
+        if self.starts.size:
+            s_all, J_all = self._terms(self.hW, self.hk, x, jac)
+            mins = np.minimum.reduceat(s_all, self.starts)
+            first = np.flatnonzero(s_all == mins[self.group])
+            # the first entry that attains its ray's minimum
+            pick = first[np.r_[True, self.group[first][1:] != self.group[first][:-1]]]
+            r = mins + self.hd[pick]
+            act = r > 0
+            parts_r.append(np.where(act, r, 0.0))
+            if jac:
+                parts_J.append(J_all[pick] * act[:, None])
+        if self.fk.size:
+            s_f, J_f = self._terms(self.fW, self.fk, x, jac)
+            r = self.fd - s_f
+            act = r > 0
+            parts_r.append(np.where(act, r, 0.0))
+            if jac:
+                parts_J.append(-J_f * act[:, None])
+        if len(self.sP):
+            q, c, s = self._q(self.sP[:, :2], x)
+            q3 = np.column_stack([q, self.sP[:, 2]])
+            dist, nn = self.model._tree.query(q3)
+            parts_r.append(dist)
+            if jac:
+                n = (q3[:, :2] - self.model._surface[nn, :2]) / np.maximum(dist, 1e-9)[:, None]
+                gx, gy = n[:, 0], n[:, 1]
+                parts_J.append(np.stack([-gx * c + gy * s, -gx * s - gy * c, gx * q[:, 1] - gy * q[:, 0]], axis=1))
+        r = np.concatenate(parts_r) if parts_r else np.zeros(0)
+        # Cauchy weights: sqrt(w) scales both residual and Jacobian
+        w = 1.0 / np.sqrt(1.0 + (r / _ROBUST_SCALE) ** 2)
+        if not jac:
+            return r * w
+        J = np.concatenate(parts_J) * w[:, None]
+        if self.free_yaw:
+            J = J[:, :2]
+        return r * w, J
+
+    def solve(self, x0, iters: int = 10):
+        x = np.array(x0, float)
+        r, J = self.residuals(x, jac=True)
+        cost = float(r @ r)
+        lam = 1e-3
+        scale = np.array([1.0, 1.0, max(self.model.radius, 0.02)])[: J.shape[1]]
+        for _ in range(iters):
+            Js = J / scale  # yaw in metres of arc at the rim: a balanced problem
+            A = Js.T @ Js
+            g = Js.T @ r
+            improved = False
+            for _ in range(4):
+                dx = -np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(len(g))), g) / scale
+                xn = x.copy()
+                xn[: len(dx)] += dx
+                rn = self.residuals(xn)
+                cn = float(rn @ rn)
+                if cn < cost:
+                    improved = True
+                    break
+                lam *= 8.0
+            if not improved:
+                break
+            x, cost = xn, cn
+            lam = max(lam / 4.0, 1e-6)
+            if np.abs(dx[:2]).max() < 2e-4 and (len(dx) < 3 or abs(dx[2]) < 2e-3):
+                break
+            r, J = self.residuals(x, jac=True)
+        return x, cost
+
+    def information(self, x) -> np.ndarray:
+        """Fisher information of (x, y, yaw) from the constraints near their boundary, each
+        read to a pixel's footprint."""
+        rows, sig = [], []
+        for W, k, d in ((self.hW, self.hk, self.hd), (self.fW, self.fk, self.fd)):
+            if k.size == 0:
+                continue
+            s, J = self._terms(W, k, x, True)
+            near = np.abs(s) < 3 * d
+            rows.append(J[near])
+            sig.append(2 * d[near])
+        if not rows:
+            return np.zeros((3, 3))
+        J = np.concatenate(rows)
+        sig = np.concatenate(sig)
+        Jw = J / sig[:, None]
+        # boundary samples of one view are not independent: the information of a view grows
+        # with its perimeter, not with every pixel's crossing of every slice
+        return (Jw.T @ Jw) / max(1.0, math.sqrt(len(self.model._heights)))
+
+
+def _start_centre(frames, model: ObjectModel, z0: float) -> np.ndarray | None:
+    """World xy where the target pixels' rays cross the object's mid-height plane (mean)."""
+    pts = []
+    zc = z0 + 0.5 * model.height
+    for f in frames:
+        v, u = np.nonzero(f.mask)
+        if u.size == 0:
+            continue
+        d = _rays(f, u.astype(float), v.astype(float))
+        cam = f.T_world_camera[:3, 3]
+        down = d[:, 2] < -1e-6
+        if down.sum() >= 1 and cam[2] > zc:
+            t = (zc - cam[2]) / d[down, 2]
+            pts.append(cam[:2] + t[:, None] * d[down, :2])
+        else:  # looking up or level: the depth along the rays
+            dd = f.depth[v, u]
+            okd = _valid_depth(dd)
+            if okd.any():
+                pts.append((cam + d[okd] * dd[okd, None])[:, :2])
+    if not pts:
+        return None
+    P = np.concatenate(pts)
+    return np.median(P, axis=0)
+
+
+def _depth_centre(frames, model: ObjectModel, z0: float) -> np.ndarray | None:
+    """World xy of the median target depth point, pushed half the model's radius away from
+    the camera (the visible surface is the near side); None without target depth."""
+    pts = []
+    for f in frames:
+        v, u = np.nonzero(f.mask & _valid_depth(f.depth))
+        if u.size < 3:
+            continue
+        cam = f.T_world_camera[:3, 3]
+        P = cam + _rays(f, u.astype(float), v.astype(float)) * f.depth[v, u, None].astype(np.float64)
+        p = np.median(P[:, :2], axis=0)
+        away = p - cam[:2]
+        pts.append(p + 0.5 * model.radius * away / max(1e-9, float(np.linalg.norm(away))))
+    return np.median(np.array(pts), axis=0) if pts else None
+
+
+def _coverage(frames, model: ObjectModel, T: np.ndarray) -> float:
+    """Fraction of the model's surface samples, placed at ``T``, that fall on target pixels
+    among those that fall on the images."""
+    P = model._samples @ T[:3, :3].T + T[:3, 3]
+    seen = inside = 0
+    for f in frames:
+        Tc = f.T_world_camera
+        pc = (P - Tc[:3, 3]) @ Tc[:3, :3]
+        front = pc[:, 2] > 1e-3
+        uvw = pc[front] @ f.K.T
+        u = np.round(uvw[:, 0] / uvw[:, 2]).astype(int)
+        v = np.round(uvw[:, 1] / uvw[:, 2]).astype(int)
+        on = (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
+        seen += int(on.sum())
+        inside += int(np.count_nonzero(f.mask[v[on], u[on]]))
+    return inside / seen if seen else 0.0
+
+
+def _wrap(yaw: float, period: float) -> float:
+    if period == 0.0:
+        return 0.0
+    return (yaw + 0.5 * period) % period - 0.5 * period
+
+
+def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | None = None,
+                  prior=None, *, use_depth: str = "auto") -> PoseMeasurement:
+    """Pose of ``model``, resting upright on ``support``, from one or several views.
+
+    Args:
+        frames: a :class:`~perception.frame.CameraFrame` or a sequence of them (calibrated
+            views of the same instant; their masks are the target's pixels).
+        model: the object's :class:`ObjectModel`.
+        support: the plane it rests on (:class:`SupportPlane` or its height [m]); None: read
+            from the frames (:func:`estimate_support`).
+        prior: a previous pose to start from: a :class:`PoseMeasurement`, a 4×4 pose or
+            ``(x, y, yaw)``; None: a search over yaws from the masks' centre.
+        use_depth: ``"auto"`` (a view's target depth joins the fit when it is clean),
+            ``"always"`` or ``"never"``.
+
+    Returns:
+        A :class:`PoseMeasurement`; ``valid`` is False (with ``reason``) when no frame has
+        at least 4 target pixels, no support plane is known, or the fit fails. It never
+        raises on what a camera sees; it raises a :class:`~perception.errors.PerceptionError`
+        on bad arguments.
+    """
+    frames = [frames] if isinstance(frames, CameraFrame) else frames
+    if isinstance(frames, (str, bytes)) or not isinstance(frames, Sequence):
+        raise InvalidTypeError(f"frames must be a CameraFrame or a sequence of them, got {type(frames).__name__}")
+    frames = list(frames)
+    for f in frames:
+        if not isinstance(f, CameraFrame):
+            raise InvalidTypeError(f"frames must be CameraFrames, got {type(f).__name__}")
+    if not isinstance(model, ObjectModel):
+        raise InvalidTypeError(f"model must be an ObjectModel, got {type(model).__name__}")
+    if use_depth not in ("auto", "always", "never"):
+        raise InvalidInputError(f"use_depth must be 'auto', 'always' or 'never', got {use_depth!r}")
+    view = frames[0].view if len(frames) == 1 else "fused"
+    time = max((f.time for f in frames), default=0.0)
+    sym = model.symmetry
+    period = model.period
+    seen = [f for f in frames if np.count_nonzero(f.mask) >= _MIN_PIXELS]
+    n_pix = int(sum(np.count_nonzero(f.mask) for f in seen))
+    if not seen:
+        return PoseMeasurement.invalid("no view has 4 target pixels", view, time, sym, n_pix)
+    if support is None:
+        support = estimate_support(seen)
+        if support is None:
+            return PoseMeasurement.invalid("no support plane seen around the target", view, time, sym, n_pix)
+    elif not isinstance(support, SupportPlane):
+        support = SupportPlane(_v.real("support", support))
+    z0 = support.height
+
+    x_prior = None
+    if prior is not None:
+        if isinstance(prior, PoseMeasurement):
+            x_prior = None if not prior.valid else (prior.position[0], prior.position[1], prior.yaw)
+        else:
+            pa = np.asarray(prior, float)
+            if pa.shape == (4, 4):
+                x_prior = (pa[0, 3], pa[1, 3], math.atan2(pa[1, 0], pa[0, 0]))
+            elif pa.shape == (3,):
+                x_prior = tuple(pa)
+            else:
+                raise InvalidInputError(f"prior must be a PoseMeasurement, a 4x4 pose or (x, y, yaw), got shape {pa.shape}")
+            if not np.isfinite(x_prior).all():
+                raise InvalidInputError("prior must be finite")
+    clean = {id(f): (use_depth == "always") or (use_depth == "auto" and _depth_is_clean(f)) for f in seen}
+
+    def build(c):
+        parts, offset = [], 0
+        for f in seen:
+            p = _view_constraints(f, model, z0, c, offset, clean[id(f)])
+            if p is None:
+                continue
+            offset += p[5]
+            parts.append(p)
+        fit = _Fit(parts, model, period == 0.0) if parts else None
+        return fit if fit is not None and fit.starts.size >= _MIN_PIXELS else None
+
+    def fit_from(c, yaws):
+        """Solve from the best two of ``yaws`` at centre ``c``; (x, rms, fit) or None."""
+        fit = build(c)
+        if fit is None:
+            return None
+        cand = [np.array([c[0], c[1], y]) for y in yaws]
+        if len(cand) > 2:
+            costs = [float(np.sum(fit.residuals(x0) ** 2)) for x0 in cand]
+            cand = [cand[i] for i in np.argsort(costs)[:2]]
+        best = None
+        for x0 in cand:
+            sub = fit.pruned(x0)
+            x, cost = sub.solve(x0)
+            if best is None or cost < best[1]:
+                best = (x, cost, sub, x0)
+        x, cost, fit, x0 = best
+        if np.hypot(*(x[:2] - x0[:2])) > 0.025:
+            # the fit left the neighbourhood its samples were kept for: once more around it
+            fit2 = build(x[:2])
+            if fit2 is not None:
+                fit = fit2.pruned(x)
+                x, cost = fit.solve(x)
+        return x, math.sqrt(cost / max(1, fit.n_terms)), fit
+
+    full = period or 2 * math.pi
+    n_yaw = {"none": 8, "180": 4, "90": 2, "free": 1}[sym]
+    grid = [i * full / n_yaw for i in range(n_yaw)]
+    result = None
+    if x_prior is not None:
+        yaws = [x_prior[2]]
+        if sym in ("none", "180"):
+            # the end-for-end flip of an elongated footprint is the usual wrong minimum
+            yaws.append(x_prior[2] + 0.5 * full)
+        result = fit_from(np.array(x_prior[:2], float), yaws)
+    if result is None or result[1] > _GOOD_FIT:
+        # no prior, or it led nowhere good: start from where the masks' rays and depth put it
+        for c in (_start_centre(seen, model, z0), _depth_centre(seen, model, z0)):
+            if c is None:
+                continue
+            r = fit_from(c, grid)
+            if r is not None and (result is None or r[1] < result[1]):
+                result = r
+            if result is not None and result[1] <= _GOOD_FIT:
+                break
+    if result is None:
+        return PoseMeasurement.invalid("too few target rays cross the object's height", view, time, sym, n_pix)
+    x, residual, fit = result
+    if not np.isfinite(x).all():
+        return PoseMeasurement.invalid("the fit diverged", view, time, sym, n_pix)
+    info = fit.information(x)
+    cov = np.zeros((4, 4))
+    try:
+        dims = 2 if period == 0.0 else 3
+        cov3 = np.linalg.inv(info[:dims, :dims] + np.eye(dims) * 1e-2)
+    except np.linalg.LinAlgError:
+        cov3 = np.eye(3) * 1.0
+    cov[:2, :2] = cov3[:2, :2]
+    if period != 0.0:
+        cov[3, 3] = cov3[2, 2]
+        cov[:2, 3] = cov[3, :2] = cov3[:2, 2]
+    else:
+        cov[3, 3] = 0.0
+    cov[2, 2] = support.spread ** 2 + 1e-6
+    yaw = _wrap(float(x[2]), period)
+    position = np.array([x[0], x[1], z0])
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:3, 3] = position
+    coverage = _coverage(seen, model, T)
+    return PoseMeasurement(position, yaw, cov, residual, coverage, True, n_pix, view, time, sym)
