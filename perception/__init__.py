@@ -39,6 +39,7 @@ from .estimators import (
 )
 from .frame import MAX_VALID_DEPTH, CameraFrame, backproject, default_intrinsics, look_at, point_visibility
 from .memory import Hypothesis, RecoveryOutput, TargetHoldMemory, TargetRecovery
+from .frameset import FrameRecord, FrameSet
 
 __all__ = [
     "CHI2_3DOF_95",
@@ -76,4 +77,6 @@ __all__ = [
     "look_at",
     "make_estimator",
     "point_visibility",
+    "FrameRecord",
+    "FrameSet",
 ]
