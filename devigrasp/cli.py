@@ -21,6 +21,7 @@ COMMANDS = {
     "bench": ("devigrasp.bench.cli:bench", "run DeViGrasp-Bench episodes (resumable) and write the tables"),
     "report": ("devigrasp.bench.cli:report", "summary, tables and plots of a bench results folder"),
     "train": ("devigrasp.train", "train the learned teacher (BC/DAgger + PPO) or student (DAgger)"),
+    "frames": ("devigrasp.record_frames", "record degraded camera frames with the true object pose (.npz)"),
 }
 
 
