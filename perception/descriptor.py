@@ -101,6 +101,8 @@ class ViewObservation:
         centre: (u, v) [px] of the valid-depth target pixels, or None.
         depth_mean, depth_std: over the valid target depths [m] (0 when invalid).
         displacement: centre jump from the previous valid centre [normalized image units].
+        covariance: (3, 3) [m²] of ``point`` when the observation comes from a pose fit
+            (:func:`~perception.estimators.pose_observation`), else None.
     """
 
     view: str | int
@@ -116,6 +118,7 @@ class ViewObservation:
     depth_mean: float = 0.0
     depth_std: float = 0.0
     displacement: float = 0.0
+    covariance: np.ndarray | None = None
 
     def with_point(self, point) -> "ViewObservation":
         """A copy with another world point (None makes the observation invalid)."""

@@ -14,6 +14,7 @@ measurement. ``oracle`` is not here: it needs the simulator's true pose.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -26,6 +27,7 @@ from .descriptor import DEFAULT_CONFIG, DescriptorConfig, ViewObservation, descr
 from .errors import InvalidInputError, InvalidTypeError
 from .frame import CameraFrame
 from .memory import TargetRecovery
+from .pose import PoseMeasurement
 
 __all__ = [
     "ESTIMATORS",
@@ -38,6 +40,7 @@ __all__ = [
     "TargetEstimate",
     "ThmEstimator",
     "make_estimator",
+    "pose_observation",
 ]
 
 #: χ²₃ quantiles for Mahalanobis gating of a 3-D measurement.
@@ -56,6 +59,9 @@ class TargetEstimate:
         age: high-level steps since a measurement was last absorbed (0 = this step).
         source: which hypothesis produced it (``"current"``, ``"hold"``, ``"filter"``,
             ``"coast"``, ``"recovery"``, ``"none"``).
+        yaw: fused yaw [rad] of the object about the vertical, modulo its symmetry, when
+            the estimator was fed :class:`~perception.pose.PoseMeasurement`\ s (else None);
+            yaw_std: its standard deviation [rad].
     """
 
     position: np.ndarray | None
@@ -63,6 +69,8 @@ class TargetEstimate:
     valid: bool
     age: int
     source: str = ""
+    yaw: float | None = None
+    yaw_std: float = math.inf
 
 
 _NO_ESTIMATE = TargetEstimate(position=None, confidence=0.0, valid=False, age=0, source="none")
@@ -91,7 +99,12 @@ class Estimator(ABC):
         self._previous: dict = {}
         self._time: float | None = None
         self._step = -1
+        self._yaw_in: list = []
+        self._yaw = YawTrack()
         self._reset()
+
+    #: how pose measurements' yaws are fused: "latest", "ema" or "filter" (see YawTrack)
+    yaw_mode = "filter"
 
     @abstractmethod
     def _reset(self) -> None: ...
@@ -103,6 +116,9 @@ class Estimator(ABC):
         """Describe one entry (frame, observation or None)."""
         if item is None:
             return None
+        if isinstance(item, PoseMeasurement):
+            self._yaw_in.append(item)
+            return pose_observation(item)
         if isinstance(item, ViewObservation):
             self._previous[item.view] = item if item.valid else self._previous.get(item.view)
             return item
@@ -134,15 +150,96 @@ class Estimator(ABC):
             raise InvalidTypeError(
                 f"observations must be a sequence of CameraFrame/ViewObservation/None, got {type(observations).__name__}"
             )
+        self._yaw_in: list[PoseMeasurement] = []
         obs = [self.observe(item, time) for item in observations]
         dt = 0.0 if self._time is None else time - self._time
         self._time = time
         self._step += 1
-        return self._update(obs, dt)
+        est = self._update(obs, dt)
+        if self._yaw_in or self._yaw.started:
+            self._yaw.update([m for m in self._yaw_in if m.valid], self.yaw_mode)
+            if self._yaw.started and est.position is not None:
+                est.yaw, est.yaw_std = self._yaw.value, self._yaw.std
+        return est
 
     @staticmethod
     def _valid(obs: list[ViewObservation | None]) -> list[ViewObservation]:
         return [o for o in obs if o is not None and o.valid and o.point is not None]
+
+
+def pose_observation(m: PoseMeasurement) -> ViewObservation:
+    """A pose measurement as a view observation of its position: reliability from the fit
+    (pixels used, RMS constraint violation, silhouette coverage), so every estimator fuses
+    it like a back-projected point; its position covariance rides along as
+    ``ViewObservation.covariance`` (the Kalman filter adds it to its R)."""
+    if not m.valid or m.position is None:
+        return ViewObservation.missing(m.view, m.time)
+    area = 1.0 - math.exp(-m.n_pixels / DEFAULT_CONFIG.area_scale)
+    fit = 1.0 / (1.0 + (m.residual / POSE_RESIDUAL_SCALE) ** 2)
+    rho = float(area * fit * (0.5 + 0.5 * min(1.0, max(0.0, m.coverage))))
+    cov = None if m.covariance is None else np.asarray(m.covariance)[:3, :3]
+    return ViewObservation(view=m.view, time=m.time, tau=np.zeros(3), reliability=rho, valid=True,
+                           point=np.asarray(m.position, float), n_mask=m.n_pixels, n_valid=m.n_pixels,
+                           covariance=cov)
+
+
+POSE_RESIDUAL_SCALE = 0.005
+"""[m] RMS constraint violation at which a pose measurement's fit term of reliability is ½."""
+
+
+class YawTrack:
+    """Fused yaw of a possibly symmetric object from pose measurements (period-aware).
+
+    Angles are multiplied by ``2π / period`` so that a symmetric model's equivalent yaws
+    coincide; each measurement weighs by its reliability over its yaw variance. Modes:
+    ``"latest"`` (this step's measurements only, else held), ``"ema"`` (α = ``alpha``),
+    ``"filter"`` (a static-target running mean: information adds up, with a small process
+    noise ``q`` [rad²] per step so an object that turns is followed).
+    """
+
+    def __init__(self, alpha: float = 0.3, q: float = 1e-4, max_std: float = 1.0) -> None:
+        self.alpha, self.q, self.max_std = alpha, q, max_std
+        self.started = False
+        self.value, self.std = 0.0, math.inf
+        self._v = np.zeros(2)
+        self._info = 0.0
+
+    def update(self, measurements: list, mode: str) -> None:
+        if not measurements:
+            if self.started and mode == "filter":
+                self._info = 1.0 / (1.0 / max(self._info, 1e-12) + self.q)
+            return
+        period = measurements[0].symmetry and _period(measurements[0].symmetry)
+        if not period:
+            self.started, self.value, self.std = True, 0.0, 0.0
+            return
+        k = 2 * math.pi / period
+        vec, info = np.zeros(2), 0.0
+        for m in measurements:
+            var = max(float(m.covariance[3, 3]) if m.covariance is not None else 0.1, 1e-4)
+            w = pose_observation(m).reliability / var
+            vec += w * np.array([math.cos(k * m.yaw), math.sin(k * m.yaw)])
+            info += w
+        if info <= 0:
+            return
+        z = vec / max(np.linalg.norm(vec), 1e-12)
+        if not self.started or mode == "latest":
+            self._v, self._info = z, info
+        elif mode == "ema":
+            self._v = self.alpha * z + (1 - self.alpha) * self._v
+        else:
+            prior = 1.0 / (1.0 / max(self._info, 1e-12) + self.q)
+            self._v = (prior * self._v + info * z) / (prior + info)
+            self._info = prior + info
+        self.started = True
+        self.value = math.atan2(self._v[1], self._v[0]) / k
+        self.std = min(self.max_std, math.sqrt(1.0 / max(self._info, 1e-12)))
+
+
+def _period(symmetry: str) -> float:
+    from .pose import symmetry_period
+
+    return symmetry_period(symmetry)
 
 
 def _fuse(valid: list[ViewObservation], weighting: str) -> tuple[np.ndarray, float]:
@@ -190,6 +287,7 @@ class RawEstimator(_HoldBase):
     """
 
     name = "raw"
+    yaw_mode = "latest"
 
     def _update(self, obs, dt):
         valid = self._valid(obs)
@@ -211,6 +309,7 @@ class EmaEstimator(_HoldBase):
     """
 
     name = "ema"
+    yaw_mode = "ema"
 
     def __init__(self, *, alpha: float = 0.3, **kw) -> None:
         self.alpha = _v.real("alpha", alpha, lo=1e-6, hi=1.0)
@@ -322,7 +421,8 @@ class KalmanEstimator(Estimator):
         self._started, self._lost, self._coast, self._rejected_streak = True, False, 0, 0
 
     def _R(self, o: ViewObservation) -> np.ndarray:
-        return self._R0 / max(o.reliability, self.rho_floor)
+        R = self._R0 / max(o.reliability, self.rho_floor)
+        return R if o.covariance is None else R + o.covariance
 
     def mahalanobis2(self, z: np.ndarray, R: np.ndarray) -> float:
         """Squared Mahalanobis distance of measurement ``z`` from the current prediction."""
