@@ -908,11 +908,12 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
     grid = [i * full / n_yaw for i in range(n_yaw)]
     result = None
     if x_prior is not None:
-        yaws = [x_prior[2]]
-        if sym in ("none", "180"):
+        result = fit_from(np.array(x_prior[:2], float), [x_prior[2]])
+        if result is not None and result[1] > _GOOD_FIT and sym in ("none", "180"):
             # the end-for-end flip of an elongated footprint is the usual wrong minimum
-            yaws.append(x_prior[2] + 0.5 * full)
-        result = fit_from(np.array(x_prior[:2], float), yaws)
+            flip = fit_from(np.array(x_prior[:2], float), [x_prior[2] + 0.5 * full])
+            if flip is not None and flip[1] < result[1]:
+                result = flip
     if result is None or result[1] > _GOOD_FIT:
         # no prior, or it led nowhere good: start from where the masks' rays and depth put it
         for c in (_start_centre(seen, model, z0), _depth_centre(seen, model, z0)):
