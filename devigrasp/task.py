@@ -152,6 +152,9 @@ class StepObservation:
     table_front_x: float = float("nan")
     """Privileged: world x [m] of the table's front face (the table is axis-aligned, the robot
     starts facing +x), what the classical policy measures in the forward depth image."""
+    object_model: object = field(repr=False, default=None)
+    """The target's ``perception.ObjectModel`` (its mesh and symmetry): a known-object
+    pipeline knows what it grasps, as it knows its grasp candidates."""
 
 
 @dataclass
@@ -305,6 +308,7 @@ class GraspTask:
             gripper_holding=bool(self.controller.gripper_holding), base_velocity=np.array([v_fwd, ang[2]]),
             object_pose_world=T_obj, object_name=spec.name, object_category=spec.category,
             table_height=float(self._table_top), jitter=jitter, table_front_x=self._table_front_x,
+            object_model=object_model(spec),
         )
 
     def step(self, action: np.ndarray) -> StepResult:
@@ -361,6 +365,24 @@ class GraspTask:
         if obs.object_pose_world[2, 3] < self._table_top - self.config.object_fall_margin:
             return "object_fell"
         return None
+
+
+_MODELS: dict = {}
+
+
+def object_model(spec):
+    """The ``perception.ObjectModel`` of an object spec (built once per process)."""
+    from perception.pose import ObjectModel
+
+    from .world.objects import object_mesh
+
+    key = (spec.name, str(spec.source_path), tuple(spec.size))
+    model = _MODELS.get(key)
+    if model is None:
+        mesh = object_mesh(spec)
+        model = ObjectModel.from_mesh(mesh.vertices, mesh.faces, name=spec.name)
+        _MODELS[key] = model
+    return model
 
 
 def run_episode(spec):

@@ -18,14 +18,15 @@ object (its size and candidate set, as a known-object grasp pipeline does); and,
 ``kalman``, ``thm``) fed with the degraded views — never the true pose, except for
 ``oracle``, which reads the privileged object pose (the upper bound of DESIGN §7).
 
-**From the estimate to an object pose.** The estimators track the robust centre of the
-*visible* surface. Before fusion, each view's point is pushed away from its camera along the
-horizontal part of its viewing ray by ``VISIBLE_OFFSET[category][view]``·(half the
-footprint) (zero when looking straight down; measured per category and camera). The base
-height is the table top seen around the mask (``_update_support``; fallback z −
-``visible_height_fraction``·H). Yaw comes from the principal axis of the
-back-projected mask points of the latest valid view (held when no view sees the target); the
-two yaws 180° apart are both scored.
+**From the views to an object pose.** The policy knows the object's model
+(``obs.object_model``, a ``perception.ObjectModel``). Each step, each view's degraded mask and
+depth give a pose measurement (``perception.estimate_pose``: the model's silhouette fitted to
+the mask, the clean depth where there is any, on the table top seen around the object,
+``perception.estimate_support``), started from the current estimate. The task's localisation
+jitter moves each view's measured position (DESIGN §5); the estimator fuses the
+measurements' positions and yaws (modulo the model's symmetry) over time. The object rests on
+the table: the estimate's height is the median table top of the last ``support_window``
+readings.
 
 **Candidate score** (the classical counterpart of the paper's state-conditioned grasp
 attention), for each candidate transformed into the arm-base frame by the current base pose::
@@ -76,6 +77,7 @@ from controllers.command import close_command
 from controllers.gripper import tip_aperture
 from controllers.model import matrix_to_rpy, rpy_to_matrix
 from perception import point_visibility
+from perception.pose import ObjectModel, estimate_pose, estimate_support
 
 from ..task import ACTION_SCALE, StepObservation, normalize_action
 
@@ -86,28 +88,14 @@ JAWS_SHUT = 0.02
 
 ESTIMATOR_OPTIONS = {
     "ema": {"alpha": 0.3},
-    "kalman": {"r0": 0.045, "accel_std": 0.005},
-    "thm": {"inertia": 10.0},
+    "kalman": {"r0": 0.045, "accel_std": 0.002},
+    "thm": {"inertia": 30.0},
 }
 """Estimator settings for a static table-top target (what every row of the benchmark tracks
-until it is lifted). EMA keeps the paper's VBC+EMA α = 0.3. The Kalman filter's R₀ (0.045 m)
-matches the per-axis position jitter of the ``difficult`` level plus depth noise, and its
-acceleration noise is small (a static target). THM's recovery inertia 10 (``perception``
-defaults to 3) lets the persistent recovery hypothesis average longer. Measured with the
-analytic ball scene of ``perception.evaluate`` (12 episodes × 80 steps, RMSE after step 20,
-difficult): raw 6.3 cm, EMA 2.7, Kalman default 3.4 → 2.2 with these settings, THM default
-2.9 → 1.9."""
-
-
-VISIBLE_OFFSET = {
-    "ball": (0.75, 0.75), "bottle": (0.8, 1.0), "bowl": (0.75, -0.3), "box": (1.1, 0.85),
-    "mug": (0.75, 0.25), "tool": (0.6, 1.0), "user": (0.75, 0.75),
-}
-"""Per category, (forward, wrist): how far the centre of a view's visible target surface lies
-toward that camera, in half footprints per unit of the view ray's horizontal part. Measured
-at level ``none`` along 33 oracle-driven episodes (median over ~200–350 views per cell of the
-push that puts each view's point on the object's axis). The wrist camera looks into a bowl:
-its visible centre is the far inner wall (negative)."""
+until it is lifted). EMA keeps the paper's VBC+EMA α = 0.3. The pose fits are millimetre-exact
+before the jitter, so what is left to average is the jitter: Kalman's R₀ (0.045 m) is the
+per-axis jitter of ``difficult``, its acceleration noise small; THM's recovery inertia 30
+(``perception`` defaults to 3) averages the persistent hypothesis over ~30 measurements."""
 
 
 class Phase(str, enum.Enum):
@@ -232,8 +220,6 @@ class ClassicalConfig:
     the open jaws nudged a 60 mm block 1.6 cm and turned it on the way to a pre-grasp 3.5 cm
     above it, and the oracle's final advance, planned for the old yaw, landed a jaw on its top
     (held-out seed 3)."""
-    yaw_window: int = 10
-    """views in the footprint yaw's circular mean (``_update_yaw``)"""
     max_estimate_age: int = 8
     """An estimate not refreshed by a measurement for more steps than this counts as lost
     (1.3 s): short holds are what THM and the filters are for; acting longer on a stale
@@ -249,9 +235,8 @@ class ClassicalConfig:
     has no target in it is a real loss (a dropped mask, a moved object): the usual limit."""
     occlusion_margin: float = 0.05
     """[m] how much nearer than the estimate the depth at its pixel must be to hide it."""
-    visible_height_fraction: float = 0.5
-    """Fallback only (no support surface seen yet): base z = estimate z − this · height."""
     support_window: int = 20
+    """table-top readings in the median that sets the object's base height"""
     max_retries: int = 3
     estimate_clearance: dict = field(default_factory=lambda: {
         "bowl": 0.015, "box": 0.010, "mug": 0.010, "tool": 0.010, "bottle": 0.006, "ball": 0.003,
@@ -318,9 +303,12 @@ class ClassicalGraspPolicy:
         self._resume = Phase.APPROACH
         self._plan = None
         self._plan_origin = None
-        self._yaw = 0.0
-        self._yaws: list = []
         self._category = getattr(obs, "object_category", None)
+        self.model = getattr(obs, "object_model", None) or _box_model(self.size)
+        self.symmetry = self.model.symmetry
+        self.pose_estimate = None
+        self.committed_pose = None
+        self.commits = 0
         self._counter = 0
         self._retries = 0
         self._align_hist = []
@@ -350,26 +338,24 @@ class ClassicalGraspPolicy:
             self._update_edge(obs, fwd)
         if self.estimator is None:
             return obs.object_pose_world.copy()
-        observations = []
-        k_view = VISIBLE_OFFSET.get(self._category, VISIBLE_OFFSET["user"])
-        half = 0.5 * min(self.size[0], self.size[1])
+        prior = None
+        est = self.last_estimate
+        if est is not None and est.valid and est.position is not None:
+            prior = (float(est.position[0]), float(est.position[1]), float(est.yaw or 0.0))
+        measurements = []
         for name, frame in obs.views.items():
-            o = self.estimator.observe(frame, obs.time)
-            if o is not None and o.valid and o.point is not None:
-                # the visible surface's centre lies toward the camera: push it back along this
-                # view's horizontal ray by the measured fraction of the half footprint
-                p = np.asarray(o.point, float)
-                ray = p - frame.T_world_camera[:3, 3]
-                ray /= max(1e-9, np.linalg.norm(ray))
-                p = p.copy()
-                p[:2] += k_view[0 if name == "forward" else 1] * half * ray[:2]
-                if self.size[0] > 2.0 * self.size[1]:
-                    p[:2] += self._along_axis_offset(frame)
-                o = o.with_point(obs.jitter(p, name))
-                self._update_yaw(frame)
-                self._update_support(frame)
-            observations.append(o)
-        est = self.estimator.update(observations, obs.time)
+            reading = estimate_support(frame)
+            if reading is not None:
+                self._support.append(reading.height)
+            support = self._support_z() if self._support else None
+            if support is None:
+                measurements.append(None)
+                continue
+            m = estimate_pose(frame, self.model, support, prior)
+            if m.valid:
+                m = m.with_position(obs.jitter(m.position, name))
+            measurements.append(m)
+        est = self.estimator.update(measurements, obs.time)
         self.last_estimate = est
         if not est.valid or est.position is None:
             return None
@@ -378,13 +364,10 @@ class ClassicalGraspPolicy:
         elif not self._hidden_by_the_hand(obs, est):
             return None
         origin = np.asarray(est.position, float).copy()
-        if self._support:
-            # the object rests on the table: its base is the table top seen around it
-            origin[2] = self._support_z()
-        else:
-            origin[2] -= self.cfg.visible_height_fraction * self.size[2]
+        # the object rests on the table: its base is the table top seen around it
+        origin[2] = self._support_z()
         T = np.eye(4)
-        T[:3, :3] = rpy_to_matrix(0.0, 0.0, self._yaw)
+        T[:3, :3] = rpy_to_matrix(0.0, 0.0, float(est.yaw or 0.0))
         T[:3, 3] = origin
         return T
 
@@ -404,30 +387,6 @@ class ClassicalGraspPolicy:
             self._occluded_logged = True
             self.log.append(f"{obs.step}: target hidden by the hand in {self.phase.value}: hold its estimate")
         return True
-
-    @staticmethod
-    def _along_axis_offset(frame) -> np.ndarray:
-        """(2,) world xy shift from the mask's mean point to the middle of its extent along its
-        principal axis: an elongated object's visible centre sits toward its bulky end (a
-        screwdriver's handle: 3.9 cm off its middle, which is the object frame's origin).
-        Zero when the mask touches the image border (the extent is cut) or has no clear axis."""
-        m = frame.mask
-        if m.sum() < 12 or m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any():
-            return np.zeros(2)
-        v, u = np.nonzero(m)
-        z = frame.depth[v, u].astype(float)
-        ok = np.isfinite(z) & (z > 0.05)
-        if ok.sum() < 12:
-            return np.zeros(2)
-        u, v, z = u[ok], v[ok], z[ok]
-        pts = _pixels_to_world(frame, u, v, z)[:2]
-        d = pts - pts.mean(axis=1, keepdims=True)
-        axis = _principal_axis(d, ratio=4.0)
-        if axis is None:
-            return np.zeros(2)
-        s = axis @ d
-        lo, hi = np.percentile(s, [2, 98])
-        return 0.5 * (lo + hi) * axis
 
     def _update_edge(self, obs: StepObservation, frame) -> None:
         """Track the table's front face from the forward depth image (not the target mask).
@@ -472,89 +431,9 @@ class ClassicalGraspPolicy:
             return None
         return self._edge_dist(obs, self._edge_world)
 
-    def _update_support(self, frame) -> None:
-        """Height of the surface the object stands on, from the depth just around its mask.
-
-        The ring of pixels 1–3 px outside the target mask that lie lower than the target's
-        own points is, seen from above, the table top next to the object (degradations touch
-        only the target's pixels). Its median world z is kept per step; the object's base is
-        the median over the last ``support_window`` steps. The visible-surface point of the
-        estimators is biased up by however much of the object's top a view sees: 1.5 cm on a
-        5 cm cube at no degradation.
-        """
-        import cv2
-
-        mask = frame.mask.astype(np.uint8)
-        if mask.sum() < 6:
-            return
-        ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)).astype(bool) & ~frame.mask
-        d = frame.depth
-        ring &= (d > 0.05) & (d < 3.0)
-        v, u = np.nonzero(ring)
-        if u.size < 6:
-            return
-        z = d[v, u].astype(float)
-        pts = _pixels_to_world(frame, u, v, z)
-        mv, mu = np.nonzero(frame.mask & (d > 0.05))
-        if mu.size < 3:
-            return
-        zt = d[mv, mu].astype(float)
-        tp = _pixels_to_world(frame, mu, mv, zt)
-        low = pts[2][pts[2] < np.percentile(tp[2], 50)]
-        # the table top, not the floor seen past the table's edge: within 0.3 m below the target
-        low = low[low > np.percentile(tp[2], 50) - 0.3]
-        if low.size >= 4:
-            self._support.append(float(np.percentile(low, 75)))
-
     def _support_z(self) -> float:
         """The object's base height: median of the last ``support_window`` table-top readings."""
         return float(np.median(self._support[-self.cfg.support_window:]))
-
-    def _update_yaw(self, frame) -> None:
-        """Footprint yaw from the mask, kept as a circular mean over the last ``yaw_window``
-        views.
-
-        Mask pixels are cast onto the horizontal plane of the object's top (the table top seen
-        around it plus the known height) instead of back-projected with their depth: at
-        ``difficult`` depth noise (30 % of the range) smeared the points along the viewing
-        rays, and the principal axis followed the rays (a 5 cm cube's yaw jumped 90°). Boxes
-        use the minimum-area rectangle (its long side, or any side of a square box: period
-        90°); other objects the principal axis, when one is clearly dominant (period 180°)."""
-        import cv2
-
-        v, u = np.nonzero(frame.mask)
-        if u.size < 12:
-            return
-        T = frame.T_world_camera
-        rays = _pixels_to_world(frame, u, v)
-        cam = T[:3, 3]
-        if self._support:
-            z_top = self._support_z() + self.size[2]
-        elif self.object_world is not None:
-            z_top = float(self.object_world[2, 3]) + self.size[2]
-        else:
-            return
-        down = rays[2] < -1e-3
-        if down.sum() < 12 or cam[2] <= z_top + 0.02:
-            return
-        t = (z_top - cam[2]) / rays[2, down]
-        pts = cam[:2, None] + rays[:2, down] * t
-        square = self.size[0] < 1.25 * self.size[1]
-        if self._category == "box":
-            (w, h), ang = cv2.minAreaRect((pts.T * 1000.0).astype(np.float32))[1:]
-            yaw = math.radians(ang) + (0.0 if w >= h else math.pi / 2)
-            period = math.pi / 2 if square else math.pi
-        else:
-            axis = _principal_axis(pts - pts.mean(axis=1, keepdims=True), ratio=1.5)
-            if axis is None:
-                return  # no dominant axis (round footprint, or seen end-on): keep the last yaw
-            yaw = math.atan2(axis[1], axis[0])
-            period = math.pi
-        self._yaws = (self._yaws + [yaw])[-self.cfg.yaw_window:]
-        k = 2 * math.pi / period
-        mean = math.atan2(np.mean(np.sin(k * np.array(self._yaws))), np.mean(np.cos(k * np.array(self._yaws)))) / k
-        # the object's x axis is its long footprint axis in the library (size[0] >= size[1])
-        self._yaw = mean
 
     # -- planning --------------------------------------------------------------------------
     def _plan_grasp(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
@@ -565,7 +444,8 @@ class ClassicalGraspPolicy:
         ee = obs.ee_pose_arm_base[:3, 3]
         goal_rpy = np.asarray(obs.ee_goal[3:], float)
         best = None
-        yaws = [0.0, math.pi] if self.estimator is not None else [0.0]
+        # the model's symmetric equivalents of the estimated yaw (one for the oracle's pose)
+        yaws = [0.0] if self.estimator is None else _equivalent_yaws(self.symmetry)
         if only is not None:
             yaws = [only[1]]
         for dyaw in yaws:
@@ -928,6 +808,8 @@ class ClassicalGraspPolicy:
             self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
         if T_obj is not None and not holding_phase:
             self.object_world = T_obj
+            if self.estimator is not None:
+                self.pose_estimate = T_obj
 
         if not holding_phase and self._in_hand(obs):
             # the jaws hold the object although this policy never closed them (a DAgger learner
@@ -1054,6 +936,9 @@ class ClassicalGraspPolicy:
             pre = self._plan[2]
             if self._reached(obs, pre):
                 self.phase, self._gap_hist = Phase.GRASP, []
+                # the final advance starts from this belief (the benchmark's pose error)
+                self.committed_pose = self.object_world.copy()
+                self.commits += 1
             return self._toward(obs, pre, g_open)
 
         if self.phase == Phase.GRASP:
@@ -1123,6 +1008,20 @@ class ClassicalGraspPolicy:
         return self._toward(obs, self._lift_path[-1], self._close_command())
 
 
+def _equivalent_yaws(symmetry: str) -> list:
+    """Yaw offsets [rad] that map a model of this symmetry onto itself (a free model: two, for
+    a choice of candidates)."""
+    return {"none": [0.0], "180": [0.0, math.pi], "90": [0.0, math.pi / 2, math.pi, -math.pi / 2],
+            "free": [0.0, math.pi]}[symmetry]
+
+
+def _box_model(size) -> ObjectModel:
+    """A box of the object's bounding size: the model of an object known only by its size."""
+    x, y, z = (0.5 * float(size[0]), 0.5 * float(size[1]), float(size[2]))
+    V = np.array([[sx * x, sy * y, h] for h in (0.0, z) for sx in (-1, 1) for sy in (-1, 1)])
+    return ObjectModel.from_pieces([V], name="bounding box")
+
+
 def _pixels_to_world(frame, u: np.ndarray, v: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
     """(3, N) world points of pixels (u, v) at depths ``z`` [m] (OpenCV pinhole with the
     frame's ``K`` and ``T_world_camera``); ``z=None``: the rays' world directions (unit depth)."""
@@ -1158,13 +1057,6 @@ def _rpy_travel(goal_rpy: np.ndarray, R_target: np.ndarray) -> float:
     """Largest per-angle change [rad] the command makes going from ``goal_rpy`` to
     ``R_target`` (it clips each of roll, pitch and yaw to 0.06 rad per step)."""
     return float(np.abs(_rpy_delta(goal_rpy, R_target)).max())
-
-
-def _principal_axis(centred: np.ndarray, ratio: float) -> np.ndarray | None:
-    """Unit principal axis of centred 2-D points (2, N), or None unless its variance is at
-    least ``ratio`` times the other's."""
-    w, vec = np.linalg.eigh(centred @ centred.T / centred.shape[1])
-    return vec[:, 1] if w[1] >= ratio * max(w[0], 1e-12) else None
 
 
 def _axis_angle(axis, angle: float) -> np.ndarray:
