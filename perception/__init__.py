@@ -9,6 +9,14 @@ numpy, opencv, filterpy and scipy only: no simulator, no torch. A robot uses it 
     frames = [CameraFrame(mask, depth, K, T_world_camera, view="forward", time=t), ...]
     estimate = est.update(frames, t)                 # world-frame TargetEstimate
 
+A robot that knows the object's mesh feeds pose measurements instead (position and yaw)::
+
+    from perception import ObjectModel, estimate_pose
+
+    model = ObjectModel.from_mesh(vertices, faces)   # symmetry detected
+    m = estimate_pose(frame, model, prior=estimate_of_last_step)   # PoseMeasurement
+    estimate = est.update([m], t)                    # estimate.yaw modulo the symmetry
+
 See ``examples/perception_on_your_robot.py``, ``python -m perception.evaluate`` and
 ``python -m perception.bench``.
 """
@@ -35,13 +43,35 @@ from .estimators import (
     RawEstimator,
     TargetEstimate,
     ThmEstimator,
+    YawTrack,
     make_estimator,
+    pose_observation,
 )
 from .frame import MAX_VALID_DEPTH, CameraFrame, backproject, default_intrinsics, look_at, point_visibility
 from .memory import Hypothesis, RecoveryOutput, TargetHoldMemory, TargetRecovery
 from .frameset import FrameRecord, FrameSet
+from .pose import (
+    SYMMETRIES,
+    ObjectModel,
+    PoseError,
+    PoseMeasurement,
+    SupportPlane,
+    estimate_pose,
+    estimate_support,
+    pose_error,
+)
 
 __all__ = [
+    "SYMMETRIES",
+    "ObjectModel",
+    "PoseError",
+    "PoseMeasurement",
+    "SupportPlane",
+    "YawTrack",
+    "estimate_pose",
+    "estimate_support",
+    "pose_error",
+    "pose_observation",
     "CHI2_3DOF_95",
     "CHI2_3DOF_99",
     "DEPTH_UNITS",

@@ -11,6 +11,9 @@
 - ``perception.view_pipeline_us``: the three above in one call sequence (target <= 50 µs).
 - ``perception.backproject_us``: :func:`backproject` of a degraded frame.
 - ``perception.recovery_step_us``: :meth:`TargetRecovery.update` for two views (one step).
+- ``perception.pose_fit_us``: :func:`~perception.pose.estimate_pose` of one degraded view
+  of the ball (a model free about the vertical: two parameters), started 1 cm off (budget
+  ≤ 2 ms per view per step).
 - ``perception.estimator.<name>_us``: ``update`` with the two views' pre-described
   observations, divided by the two views (per view per step; Kalman target <= 50 µs);
   ``perception.estimator.<name>_step_us`` is the whole two-view step.
@@ -147,6 +150,26 @@ def run_benchmarks(repeats: int = 2000, *, level: str = "difficult", seed: int =
         rec.update(steps[k], k)
         t.append(pc() - t0)
     res["perception.recovery_step_us"] = _median_us(t)
+
+    from .pose import ObjectModel, estimate_pose
+
+    g = np.random.default_rng(seed)
+    sphere = g.normal(size=(400, 3))
+    sphere = scene.radius * sphere / np.linalg.norm(sphere, axis=1, keepdims=True) + [0.0, 0.0, scene.radius]
+    ball = ObjectModel.from_pieces([sphere], name="ball")
+    base = scene.target - [0.0, 0.0, scene.radius]
+    prior = (base[0] + 0.01, base[1] - 0.01, 0.0)
+    fits = [d for k, d in degraded if np.count_nonzero(d.mask) >= 4]
+    t = []
+    for i in range(min(repeats, 10 * max(1, len(fits)))):
+        if not fits:
+            break
+        d = fits[i % len(fits)]
+        t0 = pc()
+        estimate_pose(d, ball, float(base[2]), prior)
+        t.append(pc() - t0)
+    if t:
+        res["perception.pose_fit_us"] = _median_us(t)
 
     for name in ESTIMATORS:
         est = make_estimator(name)

@@ -1,6 +1,15 @@
 """Offline evaluation of the estimators under every degradation level (no simulator).
 
     python -m perception.evaluate [--json FILE] [--episodes N] [--steps N] [--seed S]
+    python -m perception.evaluate --frames tests/data/frames.npz [--json FILE]
+
+``--frames`` evaluates :func:`~perception.pose.estimate_pose` on a recorded frame set
+(:class:`~perception.frameset.FrameSet`, ``devigrasp frames``) instead: per level, category
+and view, the median and 90th percentile of the position error [mm] and of the yaw error
+[deg] (modulo the model's symmetry) of single-view fits started 1 cm / 3° from the truth on the
+table top the record names, the fraction of frames with a valid fit, and the median time of a
+fit [ms]. Frames with the object lifted off the table, or with fewer than 4 target pixels, are
+left out.
 
 Scenario (:class:`~perception.synthetic.BallScene`): a static ball (r = 4 cm) on a table,
 seen at 96x54 by a forward camera approaching on a swaying trunk and a wrist camera closing
@@ -36,7 +45,7 @@ from .estimators import ESTIMATORS, make_estimator
 from .errors import InvalidInputError
 from .synthetic import BALL_SURFACE_OFFSET, BallScene
 
-__all__ = ["EvalConfig", "evaluate", "main", "markdown_table"]
+__all__ = ["EvalConfig", "evaluate", "evaluate_frames", "frames_table", "main", "markdown_table"]
 
 
 @dataclass
@@ -60,6 +69,8 @@ class EvalConfig:
     estimators: list[str] = field(default_factory=lambda: ["raw", "ema", "kalman", "thm"])
     jitter_on: str = "measurement"
     radius: float = 0.04
+    frames: str | None = None
+    """A recorded frame set (``.npz``) to evaluate ``estimate_pose`` on instead."""
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.levels if lv not in LEVELS]
@@ -151,6 +162,54 @@ def markdown_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def evaluate_frames(path, seed: int = 0) -> list[dict]:
+    """Rows of :func:`~perception.pose.estimate_pose`'s errors on a recorded frame set (see
+    the module docstring); the prior's offsets come from a generator seeded by ``seed``."""
+    from .frameset import FrameSet
+    from .pose import ObjectModel, estimate_pose, pose_error
+
+    fs = FrameSet.load(path)
+    models = {n: ObjectModel.from_mesh(V, F, name=n) for n, (V, F) in fs.meshes.items()}
+    rng = np.random.default_rng(seed)
+    cells: dict = {}
+    for r in fs.records:
+        f, T = r.frame, r.T_world_object
+        if np.count_nonzero(f.mask) < 4 or T[2, 3] > r.table_height + 0.01:
+            continue
+        yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+        prior = (T[0, 3] + rng.normal(0, 0.01), T[1, 3] + rng.normal(0, 0.01), yaw + rng.normal(0, 0.05))
+        t0 = _time.perf_counter()
+        m = estimate_pose(f, models[r.object], r.table_height, prior)
+        dt = _time.perf_counter() - t0
+        cell = cells.setdefault((r.level, r.category, str(f.view)), {"err": [], "yaw": [], "t": [], "n": 0})
+        cell["n"] += 1
+        cell["t"].append(dt)
+        if m.valid:
+            e, y = pose_error(m.pose(), T, models[r.object].symmetry)
+            cell["err"].append(e)
+            cell["yaw"].append(y)
+    rows = []
+    for (level, category, view), c in sorted(cells.items()):
+        err, yaw = np.array(c["err"]), np.array(c["yaw"])
+        q = lambda a, p: round(float(np.percentile(a, p)), 1) if a.size else None  # noqa: E731
+        rows.append({"level": level, "category": category, "view": view, "frames": c["n"],
+                     "valid_frac": round(len(err) / c["n"], 3), "pos_mm_median": q(err, 50), "pos_mm_p90": q(err, 90),
+                     "yaw_deg_median": q(yaw, 50), "yaw_deg_p90": q(yaw, 90),
+                     "ms_median": round(1e3 * float(np.median(c["t"])), 2)})
+    return rows
+
+
+def frames_table(rows: list[dict]) -> str:
+    """Markdown table of :func:`evaluate_frames` rows."""
+    lines = ["| level | category | view | frames | valid | pos mm (median / p90) | yaw ° (median / p90) | ms |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['level']} | {r['category']} | {r['view']} | {r['frames']} | {r['valid_frac']:.2f} | "
+                     f"{r['pos_mm_median']} / {r['pos_mm_p90']} | {r['yaw_deg_median']} / {r['yaw_deg_p90']} | "
+                     f"{r['ms_median']} |")
+    return "\n".join(lines)
+
+
 def _parse(argv: list[str] | None) -> tuple[EvalConfig, str | None]:
     p = argparse.ArgumentParser(prog="python -m perception.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
@@ -160,17 +219,30 @@ def _parse(argv: list[str] | None) -> tuple[EvalConfig, str | None]:
     p.add_argument("--levels", default=",".join(LEVELS), help="comma-separated level names")
     p.add_argument("--estimators", default="raw,ema,kalman,thm", help="comma-separated estimator names")
     p.add_argument("--jitter-on", choices=("measurement", "estimate"), default="measurement")
+    p.add_argument("--frames", metavar="FILE.npz", help="evaluate estimate_pose on a recorded frame set instead")
     a = p.parse_args(argv)
     cfg = EvalConfig(
         episodes=a.episodes, steps=a.steps, seed=a.seed,
         levels=[s for s in a.levels.split(",") if s], estimators=[s for s in a.estimators.split(",") if s],
         jitter_on=a.jitter_on,
     )  # fmt: skip
+    cfg.frames = a.frames
     return cfg, a.json
 
 
 def main(argv: list[str] | None = None) -> int:
     cfg, json_path = _parse(argv)
+    if cfg.frames:
+        try:
+            rows = evaluate_frames(cfg.frames, seed=cfg.seed)
+        except (OSError, InvalidInputError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(frames_table(rows))
+        if json_path:
+            with open(json_path, "w") as f:
+                json.dump(rows, f, indent=2)
+        return 0
     result = evaluate(cfg)
     print(markdown_table(result))
     print(f"\n{cfg.episodes} episodes x {cfg.steps} steps per level, jitter on {cfg.jitter_on}; {result['seconds']} s")

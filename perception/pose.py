@@ -151,7 +151,7 @@ class ObjectModel:
     height: float = field(init=False, repr=False)
     radius: float = field(init=False, repr=False)
     _grid: np.ndarray = field(init=False, repr=False)
-    _sdf: np.ndarray = field(init=False, repr=False)
+    _flat: tuple = field(init=False, repr=False)
     _heights: np.ndarray = field(init=False, repr=False)
     _origin: np.ndarray = field(init=False, repr=False)
     _samples: np.ndarray = field(init=False, repr=False)
@@ -208,7 +208,7 @@ class ObjectModel:
         if not any(o.any() for o in filled):
             raise PoseError(f"model {self.name!r} has no closed cross-section: is it a surface mesh with faces?")
         set_(self, "_grid", grid)
-        set_(self, "_sdf", np.ascontiguousarray(grid[..., :1]))
+        set_(self, "_flat", tuple(np.ascontiguousarray(grid[..., j]).reshape(-1).astype(np.float64) for j in range(3)))
         set_(self, "_heights", heights)
         set_(self, "_origin", np.array([x0, y0]))
         surface = _sample_surface(V, self.faces, spacing=0.002)
@@ -228,19 +228,33 @@ class ObjectModel:
     @classmethod
     def from_mesh(cls, vertices, faces, symmetry: str = "auto", name: str = "") -> "ObjectModel":
         """A model from a triangle mesh in the object frame (a trimesh's ``vertices, faces``)."""
-        return cls(np.asarray(vertices), np.asarray(faces), symmetry=symmetry, name=name)
+        try:
+            V, F = np.asarray(vertices), np.asarray(faces)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"model {name!r}: vertices and faces must be (N, 3) arrays: {exc}") from None
+        return cls(V, F, symmetry=symmetry, name=name)
 
     @classmethod
     def from_pieces(cls, pieces: Sequence, symmetry: str = "auto", name: str = "") -> "ObjectModel":
         """A model from convex pieces, each an (N, 3) point set in the object frame (hulled)."""
         from scipy.spatial import ConvexHull
 
+        from scipy.spatial import QhullError
+
         Vs, Fs, n = [], [], 0
         for i, p in enumerate(pieces):
-            p = np.asarray(p, float)
+            try:
+                p = np.asarray(p, float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(f"piece {i} must be an (N >= 4, 3) real point array: {exc}") from None
             if p.ndim != 2 or p.shape[1] != 3 or len(p) < 4:
                 raise InvalidInputError(f"piece {i} must be an (N >= 4, 3) point array, got shape {p.shape}")
-            hull = ConvexHull(p)
+            if not np.isfinite(p).all():
+                raise InvalidInputError(f"piece {i} has non-finite points")
+            try:
+                hull = ConvexHull(p)
+            except QhullError as exc:
+                raise PoseError(f"piece {i} has no volume (coplanar or repeated points): {str(exc).splitlines()[0]}") from None
             Vs.append(p)
             Fs.append(hull.simplices + n)
             n += len(p)
@@ -264,19 +278,26 @@ class ObjectModel:
     def _lookup(self, q: np.ndarray, k: np.ndarray, grad: bool = True) -> np.ndarray:
         """(N, 3) [sdf, d/dx, d/dy] (``grad``) or (N, 1) [sdf] at object-frame points q (N, 2)
         in slices k (N,), bilinear; outside the grid, the edge value plus the distance to it."""
-        g = self._grid if grad else self._sdf
-        S, ny, nx, c = g.shape
+        S, ny, nx, _ = self._grid.shape
         fx = (q[:, 0] - self._origin[0]) * (1.0 / _CELL)
         fy = (q[:, 1] - self._origin[1]) * (1.0 / _CELL)
-        cx = np.clip(fx, 0.0, nx - 1.001)
-        cy = np.clip(fy, 0.0, ny - 1.001)
+        cx = np.minimum(np.maximum(fx, 0.0), nx - 1.001)
+        cy = np.minimum(np.maximum(fy, 0.0), ny - 1.001)
         ix = cx.astype(np.int64)
         iy = cy.astype(np.int64)
-        tx = (cx - ix)[:, None]
-        ty = (cy - iy)[:, None]
+        tx = cx - ix
+        ty = cy - iy
         base = (k * ny + iy) * nx + ix
-        flat = g.reshape(-1, c)
-        out = (flat[base] * (1 - tx) + flat[base + 1] * tx) * (1 - ty) + (flat[base + nx] * (1 - tx) + flat[base + nx + 1] * tx) * ty
+        w00 = (1 - tx) * (1 - ty)
+        w01 = tx * (1 - ty)
+        w10 = (1 - tx) * ty
+        w11 = tx * ty
+        idx = (base, base + 1, base + nx, base + nx + 1)
+        chans = self._flat if grad else self._flat[:1]
+        out = np.empty((len(q), len(chans)))
+        for j, ch in enumerate(chans):
+            out[:, j] = (w00 * ch.take(idx[0]) + w01 * ch.take(idx[1]) + w10 * ch.take(idx[2])
+                         + w11 * ch.take(idx[3]))
         ex, ey = fx - cx, fy - cy
         if ex.any() or ey.any():
             out[:, 0] += np.hypot(ex, ey) * _CELL
@@ -583,110 +604,113 @@ _ROBUST_SCALE = 0.02
 """[m] constraint violations beyond this weigh less (Cauchy): a stray segment or a wrong
 background reading cannot drag the fit."""
 _MIN_PIXELS = 4
-_GOOD_FIT = 0.003
-"""[m] RMS constraint violation of a fit that needs no other start."""
+_GOOD_FIT = 0.001
+"""[m] RMS constraint violation of a fit that ends the search over starts: wrong minima of
+a bottle or a screwdriver seen alone score 2–3 mm, the truth under 1 mm."""
+_GOOD_PRIOR_FIT = 0.003
+"""[m] ... and of a fit from the prior (last step's estimate) that needs no search."""
 _RAY_STEP = 0.01
 """[m] spacing of the samples along a ray inside the model's reach."""
 _MAX_SAMPLES = 24
 
 
 class _Fit:
-    """The stacked constraints of one call and their residuals at a pose (x, y, yaw)."""
+    """The stacked constraints of one call and their residuals at a pose (x, y, yaw).
+
+    Entries are samples along pixel rays: first those of target rays (grouped by ray: the
+    ray's nearest approach must be half a pixel inside the model), then free-space samples
+    (each half a pixel outside); then the target's clean depth points (on the surface)."""
 
     def __init__(self, parts, model: ObjectModel, free_yaw: bool):
         self.model = model
         self.free_yaw = free_yaw
         W, k, ray, hit, delta = (np.concatenate([p[i] for p in parts]) for i in range(5))
-        self._set(W[hit], k[hit], delta[hit], ray[hit], W[~hit], k[~hit], delta[~hit])
+        order = np.flatnonzero(hit)
+        self._set(np.concatenate([order, np.flatnonzero(~hit)]), W, k, delta, ray, order.size)
         # target depth points (x, y, height above the support): they lie on the surface
         self.sP = np.concatenate([p[6] for p in parts]) if parts else np.zeros((0, 3))
 
+    def _set(self, idx, W, k, delta, ray, n_hit):
+        self.W, self.k, self.delta = W[idx], k[idx], delta[idx]
+        self.ray = ray[idx[:n_hit]]
+        self.n_hit = n_hit
+        # target-ray entries grouped by ray (they come sorted by ray id)
+        if n_hit:
+            self.starts = np.flatnonzero(np.r_[True, self.ray[1:] != self.ray[:-1]])
+            self.group = np.repeat(np.arange(self.starts.size), np.diff(np.r_[self.starts, n_hit]))
+        else:
+            self.starts = self.group = np.zeros(0, np.int64)
+        # residual sign per entry: target rays want s ≤ −δ, free samples s ≥ δ
+        self.sign = np.r_[np.ones(n_hit), -np.ones(len(self.k) - n_hit)]
+
     @property
     def n_terms(self) -> int:
-        return self.starts.size + self.fk.size + len(self.sP)
-
-    def _set(self, hW, hk, hd, hray, fW, fk, fd):
-        self.hW, self.hk, self.hd, self.hray = hW, hk, hd, hray
-        self.fW, self.fk, self.fd = fW, fk, fd
-        # hit entries grouped by ray (they come sorted by ray id)
-        if hray.size:
-            starts = np.flatnonzero(np.r_[True, hray[1:] != hray[:-1]])
-        else:
-            starts = np.zeros(0, np.int64)
-        self.starts = starts
-        self.group = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, hray.size])) if hray.size else starts
+        return self.starts.size + (len(self.k) - self.n_hit) + len(self.sP)
 
     def pruned(self, x, band: float = 0.02) -> "_Fit":
         """Drop the samples that stay inactive unless the pose moves by more than ``band``
-        [m]: free-space samples far outside the model, target-ray samples far deeper than
-        their ray's nearest approach."""
-        if self.starts.size:
-            s_h, _ = self._terms(self.hW, self.hk, x, False)
-            mins = np.minimum.reduceat(s_h, self.starts)
-            kh = s_h < mins[self.group] + band
-        else:
-            kh = np.zeros(0, bool)
-        s_f, _ = self._terms(self.fW, self.fk, x, False) if self.fk.size else (np.zeros(0), None)
-        kf = s_f < self.fd + band
+        [m]: free-space samples far outside the model; of a target ray, all but the samples
+        near its nearest approach to the model."""
         import copy
 
+        s = self._sdf(x)
+        nh = self.n_hit
+        keep = np.empty(len(s), bool)
+        if nh:
+            mins = np.minimum.reduceat(s[:nh], self.starts)
+            keep[:nh] = s[:nh] < mins[self.group] + band
+        keep[nh:] = s[nh:] < self.delta[nh:] + band
+        idx = np.flatnonzero(keep)
         out = copy.copy(self)
-        out._set(self.hW[kh], self.hk[kh], self.hd[kh], self.hray[kh], self.fW[kf], self.fk[kf], self.fd[kf])
+        out._set(idx, self.W, self.k, self.delta, np.r_[self.ray, np.zeros(len(s) - nh, np.int64)],
+                 int(np.count_nonzero(keep[:nh])))
         return out
 
     def _q(self, W, x):
         c, s = math.cos(x[2]), math.sin(x[2])
         a0, a1 = W[:, 0] - x[0], W[:, 1] - x[1]
-        return np.stack([c * a0 + s * a1, -s * a0 + c * a1], axis=1), c, s
+        return c * a0 + s * a1, -s * a0 + c * a1, c, s
 
-    def _terms(self, W, k, x, jac):
-        q, c, s = self._q(W, x)
-        if not jac:
-            return self.model._lookup(q, k, grad=False)[:, 0], None
-        g = self.model._lookup(q, k)
-        gx, gy = g[:, 1], g[:, 2]
-        # ∂q/∂px = (−c, s), ∂q/∂py = (−s, −c), ∂q/∂yaw = (q1, −q0)
-        J = np.stack([-gx * c + gy * s, -gx * s - gy * c, gx * q[:, 1] - gy * q[:, 0]], axis=1)
-        return g[:, 0], J
+    def _sdf(self, x):
+        q0, q1, _, _ = self._q(self.W, x)
+        return self.model._lookup(np.column_stack([q0, q1]), self.k, grad=False)[:, 0]
 
     def residuals(self, x, jac: bool = False):
-        parts_r, parts_J = [], []
-        if self.starts.size:
-            s_all, J_all = self._terms(self.hW, self.hk, x, jac)
-            mins = np.minimum.reduceat(s_all, self.starts)
-            first = np.flatnonzero(s_all == mins[self.group])
-            # the first entry that attains its ray's minimum
-            pick = first[np.r_[True, self.group[first][1:] != self.group[first][:-1]]]
-            r = mins + self.hd[pick]
-            act = r > 0
-            parts_r.append(np.where(act, r, 0.0))
-            if jac:
-                parts_J.append(J_all[pick] * act[:, None])
-        if self.fk.size:
-            s_f, J_f = self._terms(self.fW, self.fk, x, jac)
-            r = self.fd - s_f
-            act = r > 0
-            parts_r.append(np.where(act, r, 0.0))
-            if jac:
-                parts_J.append(-J_f * act[:, None])
+        q0, q1, c, s = self._q(self.W, x)
+        g = self.model._lookup(np.column_stack([q0, q1]), self.k, grad=jac)
+        sd = g[:, 0]
+        r = self.sign * sd + self.delta
+        nh = self.n_hit
+        if nh:
+            mins = np.minimum.reduceat(sd[:nh], self.starts)
+            first = np.flatnonzero(sd[:nh] == mins[self.group])
+            # the first entry that attains its ray's minimum stands for the ray
+            gf = self.group[first]
+            pick = first[np.concatenate([[True], gf[1:] != gf[:-1]])]
+            rows = np.concatenate([pick, np.arange(nh, len(sd))])
+        else:
+            rows = np.arange(len(sd))
+        r = np.maximum(r[rows], 0.0)
+        if jac:
+            gx, gy = g[rows, 1], g[rows, 2]
+            # ∂q/∂px = (−c, s), ∂q/∂py = (−s, −c), ∂q/∂yaw = (q1, −q0)
+            sg = (self.sign[rows] * (r > 0))[:, None]
+            J = sg * np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * q1[rows] - gy * q0[rows]])
         if len(self.sP):
-            q, c, s = self._q(self.sP[:, :2], x)
-            q3 = np.column_stack([q, self.sP[:, 2]])
+            p0, p1, _, _ = self._q(self.sP, x)
+            q3 = np.column_stack([p0, p1, self.sP[:, 2]])
             dist, nn = self.model._tree.query(q3)
-            parts_r.append(dist)
+            r = np.concatenate([r, dist])
             if jac:
                 n = (q3[:, :2] - self.model._surface[nn, :2]) / np.maximum(dist, 1e-9)[:, None]
                 gx, gy = n[:, 0], n[:, 1]
-                parts_J.append(np.stack([-gx * c + gy * s, -gx * s - gy * c, gx * q[:, 1] - gy * q[:, 0]], axis=1))
-        r = np.concatenate(parts_r) if parts_r else np.zeros(0)
+                J = np.vstack([J, np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * p1 - gy * p0])])
         # Cauchy weights: sqrt(w) scales both residual and Jacobian
         w = 1.0 / np.sqrt(1.0 + (r / _ROBUST_SCALE) ** 2)
         if not jac:
             return r * w
-        J = np.concatenate(parts_J) * w[:, None]
-        if self.free_yaw:
-            J = J[:, :2]
-        return r * w, J
+        J = J * w[:, None]
+        return r * w, (J[:, :2] if self.free_yaw else J)
 
     def solve(self, x0, iters: int = 10):
         x = np.array(x0, float)
@@ -699,11 +723,11 @@ class _Fit:
             A = Js.T @ Js
             g = Js.T @ r
             improved = False
-            for _ in range(4):
+            for _ in range(6):
                 dx = -np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(len(g))), g) / scale
                 xn = x.copy()
                 xn[: len(dx)] += dx
-                rn = self.residuals(xn)
+                rn, Jn = self.residuals(xn, jac=True)
                 cn = float(rn @ rn)
                 if cn < cost:
                     improved = True
@@ -711,36 +735,32 @@ class _Fit:
                 lam *= 8.0
             if not improved:
                 break
-            x, cost = xn, cn
+            x, cost, r, J = xn, cn, rn, Jn
             lam = max(lam / 4.0, 1e-6)
             if np.abs(dx[:2]).max() < 2e-4 and (len(dx) < 3 or abs(dx[2]) < 2e-3):
                 break
-            r, J = self.residuals(x, jac=True)
         return x, cost
 
     def information(self, x) -> np.ndarray:
         """Fisher information of (x, y, yaw) from the constraints near their boundary, each
         read to a pixel's footprint."""
-        rows, sig = [], []
-        for W, k, d in ((self.hW, self.hk, self.hd), (self.fW, self.fk, self.fd)):
-            if k.size == 0:
-                continue
-            s, J = self._terms(W, k, x, True)
-            near = np.abs(s) < 3 * d
-            rows.append(J[near])
-            sig.append(2 * d[near])
-        if not rows:
+        if len(self.k) == 0:
             return np.zeros((3, 3))
-        J = np.concatenate(rows)
-        sig = np.concatenate(sig)
-        Jw = J / sig[:, None]
-        # boundary samples of one view are not independent: the information of a view grows
-        # with its perimeter, not with every pixel's crossing of every slice
+        q0, q1, c, s = self._q(self.W, x)
+        g = self.model._lookup(np.column_stack([q0, q1]), self.k)
+        sd, gx, gy = g[:, 0], g[:, 1], g[:, 2]
+        J = np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * q1 - gy * q0])
+        near = np.abs(sd) < 3 * self.delta
+        Jw = J[near] / (2 * self.delta[near])[:, None]
+        # samples along one ray and neighbouring rays are not independent: the information of
+        # a view grows with its perimeter, not with every sample
         return (Jw.T @ Jw) / max(1.0, math.sqrt(len(self.model._heights)))
 
 
 def _start_centre(frames, model: ObjectModel, z0: float) -> np.ndarray | None:
-    """World xy where the target pixels' rays cross the object's mid-height plane (mean)."""
+    """World xy (median) where the target pixels' rays cross a horizontal plane through the
+    object: its mid-height seen from above, its base from a camera between base and
+    mid-height, its top for a ray looking up from below the top."""
     pts = []
     zc = z0 + 0.5 * model.height
     for f in frames:
@@ -749,19 +769,20 @@ def _start_centre(frames, model: ObjectModel, z0: float) -> np.ndarray | None:
             continue
         d = _rays(f, u.astype(float), v.astype(float))
         cam = f.T_world_camera[:3, 3]
-        down = d[:, 2] < -1e-6
-        if down.sum() >= 1 and cam[2] > zc:
-            t = (zc - cam[2]) / d[down, 2]
-            pts.append(cam[:2] + t[:, None] * d[down, :2])
-        else:  # looking up or level: the depth along the rays
-            dd = f.depth[v, u]
-            okd = _valid_depth(dd)
-            if okd.any():
-                pts.append((cam + d[okd] * dd[okd, None])[:, :2])
+        if cam[2] > zc:
+            plane = np.full(len(d), zc)
+        elif cam[2] > z0:
+            plane = np.where(d[:, 2] < 0, z0, z0 + model.height)
+        else:
+            plane = np.full(len(d), z0 + model.height)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (plane - cam[2]) / d[:, 2]
+        ok = np.isfinite(t) & (t > 0) & (t < 5.0)
+        if ok.any():
+            pts.append(cam[:2] + t[ok, None] * d[ok, :2])
     if not pts:
         return None
-    P = np.concatenate(pts)
-    return np.median(P, axis=0)
+    return np.median(np.concatenate(pts), axis=0)
 
 
 def _depth_centre(frames, model: ObjectModel, z0: float) -> np.ndarray | None:
@@ -857,7 +878,11 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
         if isinstance(prior, PoseMeasurement):
             x_prior = None if not prior.valid else (prior.position[0], prior.position[1], prior.yaw)
         else:
-            pa = np.asarray(prior, float)
+            try:
+                pa = np.asarray(prior, float)
+            except (TypeError, ValueError):
+                raise InvalidTypeError(
+                    f"prior must be a PoseMeasurement, a 4x4 pose or (x, y, yaw) of reals, got {prior!r}") from None
             if pa.shape == (4, 4):
                 x_prior = (pa[0, 3], pa[1, 3], math.atan2(pa[1, 0], pa[0, 0]))
             elif pa.shape == (3,):
@@ -880,14 +905,12 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
         return fit if fit is not None and fit.starts.size >= _MIN_PIXELS else None
 
     def fit_from(c, yaws):
-        """Solve from the best two of ``yaws`` at centre ``c``; (x, rms, fit) or None."""
+        """Solve from each of ``yaws`` at centre ``c`` (the start's cost says little: an
+        elongated footprint's flip scores well until solved); (x, rms, fit) or None."""
         fit = build(c)
         if fit is None:
             return None
         cand = [np.array([c[0], c[1], y]) for y in yaws]
-        if len(cand) > 2:
-            costs = [float(np.sum(fit.residuals(x0) ** 2)) for x0 in cand]
-            cand = [cand[i] for i in np.argsort(costs)[:2]]
         best = None
         for x0 in cand:
             sub = fit.pruned(x0)
@@ -909,12 +932,12 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
     result = None
     if x_prior is not None:
         result = fit_from(np.array(x_prior[:2], float), [x_prior[2]])
-        if result is not None and result[1] > _GOOD_FIT and sym in ("none", "180"):
+        if result is not None and result[1] > _GOOD_PRIOR_FIT and sym in ("none", "180"):
             # the end-for-end flip of an elongated footprint is the usual wrong minimum
             flip = fit_from(np.array(x_prior[:2], float), [x_prior[2] + 0.5 * full])
             if flip is not None and flip[1] < result[1]:
                 result = flip
-    if result is None or result[1] > _GOOD_FIT:
+    if result is None or result[1] > (_GOOD_FIT if x_prior is None else _GOOD_PRIOR_FIT):
         # no prior, or it led nowhere good: start from where the masks' rays and depth put it
         for c in (_start_centre(seen, model, z0), _depth_centre(seen, model, z0)):
             if c is None:

@@ -66,17 +66,6 @@ DETECTED_SYMMETRY = {
     "tool_hammer_220": "none", "tool_screwdriver_220": "none",
 }
 
-# --------------------------------------------------------------------------- known weaknesses
-_NOPRIOR_FLIP = (
-    "estimate_pose without a prior keeps only the two starting yaws (of 8) with the lowest "
-    "cost at the mask centre; for the hammer both lie on the end-for-end flip, the refined "
-    "fit stays there (RMS ~6 mm against ~1-2 mm at the truth) and is returned")
-_NOPRIOR_GOOD_FIT = (
-    "estimate_pose without a prior accepts the first start whose RMS residual is under "
-    "_GOOD_FIT = 3 mm; wrong minima of the water bottle / screwdriver score 2-3 mm while the "
-    "truth scores 0.6-1 mm (with _GOOD_FIT = 1 mm the medians drop to < 2 mm)")
-
-
 def _xfail(reason: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
 
@@ -102,7 +91,7 @@ BOUNDS_NONE = {
     "noprior": {  # looser: a search over the start yaws from the mask's centre
         ("ball", "forward"): (3.0, 0.0),    # 0.9 / 0
         ("ball", "wrist"): (2.5, 0.0),      # 0.7 / 0
-        ("bottle", "forward"): (5.0, 3.0),  # 8.6 / 0     xfail: _NOPRIOR_GOOD_FIT
+        ("bottle", "forward"): (3.0, 3.0),  # 0.4 / 0
         ("bottle", "wrist"): (4.0, 15.0),   # 1.0 / 7.9
         ("bowl", "forward"): (3.0, 0.0),    # 0.4 / 0
         ("bowl", "wrist"): (2.5, 0.0),      # 0.8 / 0
@@ -110,13 +99,11 @@ BOUNDS_NONE = {
         ("box", "wrist"): (3.0, 3.0),       # 0.6 / 0.4
         ("mug", "forward"): (9.0, 5.0),     # 5.6 / 1.3
         ("mug", "wrist"): (8.0, 3.0),       # 4.4 / 0
-        ("tool", "forward"): (5.0, 5.0),    # 18.4 / 177  xfail: _NOPRIOR_FLIP
-        ("tool", "wrist"): (5.0, 3.0),      # 12.5 / 0.5  xfail: _NOPRIOR_GOOD_FIT
+        ("tool", "forward"): (3.0, 3.0),    # 0.6 / 0.1
+        ("tool", "wrist"): (5.0, 3.0),      # 1.7 / 0.7
     },
 }
-XFAIL_NONE = {("noprior", "bottle", "forward"): _NOPRIOR_GOOD_FIT,
-              ("noprior", "tool", "forward"): _NOPRIOR_FLIP,
-              ("noprior", "tool", "wrist"): _NOPRIOR_GOOD_FIT}
+XFAIL_NONE: dict = {}
 
 # category (both views pooled) -> bounds, half the silhouette's bounding box removed
 BOUNDS_HALF = {
@@ -131,11 +118,11 @@ BOUNDS_HALF = {
                 "bowl": (4.0, 0.0),   # 1.2 / 0
                 "box": (6.0, 8.0),    # 1.8 / 2.4
                 "mug": (9.0, 12.0),   # 5.8 / 5.6
-                "tool": (10.0, 5.0)},  # 63.5 / 58  xfail
+                "tool": (10.0, 5.0)},  # 21.8 / 5.6  xfail
 }
 XFAIL_HALF = {("noprior", "tool"): (
     "without a prior, half an elongated tool's silhouette is ambiguous and the start-yaw selection "
-    "flips it (median 63 mm; 17 mm when all 8 start yaws are solved)")}
+    "finds the flipped fit as good (median 22 mm with all 8 start yaws solved)")}
 
 # category (both views pooled) -> bounds, the `difficult` level (30 % depth noise, dropout,
 # occluding rectangles); frames whose mask was dropped are skipped (< 4 pixels)
@@ -151,9 +138,9 @@ BOUNDS_DIFFICULT = {
                 "bowl": (5.0, 0.0),   # 2.0 / 0
                 "box": (15.0, 6.0),   # 9.3 / 2.8
                 "mug": (7.0, 15.0),   # 3.0 / 8.3
-                "tool": (10.0, 5.0)},  # 21.1 / 2.6  xfail: _NOPRIOR_FLIP (2.7 mm with all start yaws solved)
+                "tool": (8.0, 5.0)},  # 2.7 / 0.9
 }
-XFAIL_DIFFICULT = {("noprior", "tool"): _NOPRIOR_FLIP}
+XFAIL_DIFFICULT: dict = {}
 
 
 # ---------------------------------------------------------------------------------- helpers
@@ -628,7 +615,7 @@ def test_bad_models_raise_perception_errors(build, error):
 
 
 def _bad_model_raise_is_typed(build):
-    """Wraps a build so that xfail(raises=AssertionError) sees any non-perception error."""
+    """Runs a build: it must raise a PerceptionError, and any other exception fails the test."""
     try:
         build()
     except PerceptionError:
@@ -638,16 +625,14 @@ def _bad_model_raise_is_typed(build):
     raise AssertionError("no error raised")
 
 
-# the xfail'd cases above raise a non-perception exception, which pytest.raises would let
-# through as an error (not an AssertionError); re-run them here, typed, so the strict xfail
-# reports exactly "an untyped exception escaped"
+# degenerate pieces and ragged arrays would surface numpy's or scipy's own errors unless
+# ObjectModel converts them
 @pytest.mark.parametrize("build", [
     pytest.param(lambda: ObjectModel.from_pieces([_CUBE * [1, 1, 0]]), id="flat-piece"),
     pytest.param(lambda: ObjectModel.from_pieces([np.zeros((5, 3))]), id="one-point-piece"),
     pytest.param(lambda: ObjectModel.from_pieces([_CUBE + np.nan]), id="nan-piece"),
     pytest.param(lambda: ObjectModel.from_mesh([[0, 0, 0], [1, 1]], _FACES4), id="ragged-vertices"),
 ])
-@_xfail("degenerate convex pieces / ragged vertex lists raise scipy/numpy errors, not PerceptionError")
 def test_degenerate_models_raise_typed_errors(build):
     _bad_model_raise_is_typed(build)
 
@@ -690,8 +675,6 @@ def test_bad_arguments_raise_perception_errors(good, call, error):
     pytest.param([[1.0, 2.0], [3.0]], id="ragged"),
     pytest.param([1j, 0.0, 0.0], id="complex"),
 ])
-@_xfail("estimate_pose converts prior with np.asarray(prior, float) unguarded: numpy's plain "
-        "ValueError/TypeError escapes instead of InvalidInputError/InvalidTypeError")
 def test_unconvertible_prior_raises_typed_error(good, prior):
     r, m = good
     try:
@@ -736,11 +719,6 @@ def test_nan_depth_in_the_mask_never_gives_nan(good):
     assert not est.valid and "support" in est.reason
 
 
-@_xfail("without target depth and without a prior, a forward view whose camera sits below the "
-        "table top (looking up at the object) gets no start centre: _start_centre only intersects "
-        "rays pointing down from above the mid-height plane, else uses the (missing) target depth, "
-        "and the result is invalid ('too few target rays cross the object's height') although the "
-        "same frame fits with use_depth='never'")
 def test_no_target_depth_forward_view_still_fits(fs, models):
     r = next(r for r in fs.select(level="none", object="mug_classic_090", view="forward")
              if _resting(r) and np.count_nonzero(r.frame.mask) >= 80)

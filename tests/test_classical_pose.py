@@ -1,0 +1,60 @@
+"""The classical policy's object pose comes from model fits of the degraded views: in a real
+episode its estimate converges on the true pose, and what it commits to is what the
+benchmark scores."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from devigrasp.episode import get_task
+from devigrasp.grasps import grasps_for
+from devigrasp.policies.classical import ClassicalGraspPolicy, _box_model, _equivalent_yaws
+from devigrasp.world.objects import object_com
+from perception import ObjectModel, pose_error
+
+
+def _run(level: str, obj: str, seed: int, steps: int):
+    task = get_task("flat", level, obj)
+    obs = task.reset(seed, object_name=obj)
+    assert isinstance(obs.object_model, ObjectModel) and obs.object_model.name == obj
+    policy = ClassicalGraspPolicy("kalman")
+    policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+    errors = []
+    for _ in range(steps):
+        a = policy.act(obs)
+        if policy.pose_estimate is not None:
+            errors.append(pose_error(policy.pose_estimate, obs.object_pose_world, policy.symmetry))
+        obs = task.step(a).observation
+    return policy, errors
+
+
+def test_clean_views_put_the_estimate_within_millimetres_of_the_truth():
+    # a box (yaw modulo 90°) at level none: 30 steps of the approach, both views fitted
+    policy, errors = _run("none", "box_block_060", seed=3, steps=30)
+    assert policy.symmetry == "90"
+    assert len(errors) >= 20, "the estimate should be valid on most steps of the approach"
+    late = np.array(errors[-10:])
+    assert np.median(late[:, 0]) < 5.0, f"position error {late[:, 0]} mm"
+    assert np.median(late[:, 1]) < 3.0, f"yaw error {late[:, 1]} deg"
+
+
+def test_jittered_views_average_to_centimetres():
+    # difficult: 4 cm jitter per view and step; the filter's average beats one measurement
+    _, errors = _run("difficult", "mug_classic_090", seed=5, steps=30)
+    assert len(errors) >= 15
+    assert np.median(np.array(errors[-10:])[:, 0]) < 25.0
+
+
+@pytest.mark.parametrize("symmetry, n", [("none", 1), ("180", 2), ("90", 4), ("free", 2)])
+def test_candidates_are_scored_at_every_equivalent_yaw(symmetry, n):
+    yaws = _equivalent_yaws(symmetry)
+    assert len(yaws) == n and len({round(math.cos(y), 6) + 2 * round(math.sin(y), 6) for y in yaws}) == n
+
+
+def test_an_object_known_only_by_its_size_is_fitted_as_its_box():
+    model = _box_model((0.12, 0.05, 0.04))
+    assert model.symmetry == "180"
+    np.testing.assert_allclose(model.size, [0.12, 0.05, 0.04], atol=1e-9)
