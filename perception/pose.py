@@ -321,23 +321,30 @@ def _sample_surface(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
 
 
 def _detect_symmetry(filled: list, x0: float, y0: float) -> str:
-    """The largest symmetry about the object's vertical axis that its cross-sections keep:
-    after the turn no part of any cross-section lies more than 3 mm outside it (a mug's
-    handle does, a box's corners do for a turn of less than 90°)."""
+    """The largest symmetry about the object's vertical axis that its shape keeps at a
+    camera's resolution: after the turn, the footprint (all cross-sections together) lies
+    within 3 mm of itself and under 3 % of the solid more than 3 mm outside it (a mug's
+    handle breaks it, a box's corners do for less than 90°, a pen's clip does not)."""
     import cv2
 
     cx, cy = -x0 / _CELL, -y0 / _CELL
-    outside = [cv2.distanceTransform(1 - occ, cv2.DIST_L2, 5) for occ in filled]
+    layers = [occ for occ in filled if occ.any()]
+    union = np.maximum.reduce(layers)
+    outside = [cv2.distanceTransform(1 - occ, cv2.DIST_L2, 5) for occ in layers]
+    union_out = cv2.distanceTransform(1 - union, cv2.DIST_L2, 5)
+    total = sum(int(occ.sum()) for occ in layers)
+    tol = 0.003 / _CELL
 
     def keeps(angle_deg: float) -> bool:
         M = cv2.getRotationMatrix2D((cx, cy), angle_deg, 1.0)
-        for occ, dist in zip(filled, outside):
-            if not occ.any():
-                continue
-            rot = cv2.warpAffine(occ, M, occ.shape[::-1], flags=cv2.INTER_NEAREST)
-            if rot.sum() < 0.9 * occ.sum() or float(dist[rot > 0].max(initial=0.0)) * _CELL > 0.003:
-                return False
-        return True
+        rot = cv2.warpAffine(union, M, union.shape[::-1], flags=cv2.INTER_NEAREST)
+        if rot.sum() < 0.9 * union.sum() or float(union_out[rot > 0].max(initial=0.0)) > tol:
+            return False
+        stray = 0
+        for occ, dist in zip(layers, outside):
+            r = cv2.warpAffine(occ, M, occ.shape[::-1], flags=cv2.INTER_NEAREST)
+            stray += int(np.count_nonzero(dist[r > 0] > tol))
+        return stray < 0.03 * total
 
     if keeps(37.0) and keeps(71.0):
         return "free"
@@ -603,7 +610,7 @@ def _depth_is_clean(f: CameraFrame) -> bool:
 _ROBUST_SCALE = 0.02
 """[m] constraint violations beyond this weigh less (Cauchy): a stray segment or a wrong
 background reading cannot drag the fit."""
-_MIN_PIXELS = 4
+_MIN_PIXELS = 3
 _GOOD_FIT = 0.001
 """[m] RMS constraint violation of a fit that ends the search over starts: wrong minima of
 a bottle or a screwdriver seen alone score 2–3 mm, the truth under 1 mm."""
@@ -864,7 +871,7 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
     seen = [f for f in frames if np.count_nonzero(f.mask) >= _MIN_PIXELS]
     n_pix = int(sum(np.count_nonzero(f.mask) for f in seen))
     if not seen:
-        return PoseMeasurement.invalid("no view has 4 target pixels", view, time, sym, n_pix)
+        return PoseMeasurement.invalid(f"no view has {_MIN_PIXELS} target pixels", view, time, sym, n_pix)
     if support is None:
         support = estimate_support(seen)
         if support is None:
@@ -929,6 +936,22 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
     full = period or 2 * math.pi
     n_yaw = {"none": 8, "180": 4, "90": 2, "free": 1}[sym]
     grid = [i * full / n_yaw for i in range(n_yaw)]
+    depth_c = _depth_centre(seen, model, z0)
+    any_clean = any(clean.values())
+
+    def plausible(r) -> bool:
+        """A fit agrees with the target's depth: within the model's reach of the clean depth's
+        centre, or within 40 % of the median range of noisy depth (a level ray's crossing
+        with the support plane can put a far view's fit metres away along the ray)."""
+        if r is None or depth_c is None:
+            return r is not None
+        far = float(np.hypot(*(r[0][:2] - depth_c)))
+        if any_clean:
+            return far < model.radius + 0.03
+        cam = seen[0].T_world_camera[:3, 3]
+        rng = float(np.hypot(*(depth_c - cam[:2])))
+        return far < max(0.1, 0.4 * rng)
+
     result = None
     if x_prior is not None:
         result = fit_from(np.array(x_prior[:2], float), [x_prior[2]])
@@ -937,15 +960,20 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
             flip = fit_from(np.array(x_prior[:2], float), [x_prior[2] + 0.5 * full])
             if flip is not None and flip[1] < result[1]:
                 result = flip
+        if result is not None and not plausible(result):
+            result = None
     if result is None or result[1] > (_GOOD_FIT if x_prior is None else _GOOD_PRIOR_FIT):
-        # no prior, or it led nowhere good: start from where the masks' rays and depth put it
-        for c in (_start_centre(seen, model, z0), _depth_centre(seen, model, z0)):
+        # no prior, or it led nowhere good: start from where the masks' depth and rays put it
+        centres = (depth_c, _start_centre(seen, model, z0)) if any_clean else (_start_centre(seen, model, z0), depth_c)
+        for c in centres:
             if c is None:
                 continue
             r = fit_from(c, grid)
-            if r is not None and (result is None or r[1] < result[1]):
+            if r is None or not plausible(r):
+                continue
+            if result is None or r[1] < result[1]:
                 result = r
-            if result is not None and result[1] <= _GOOD_FIT:
+            if result[1] <= _GOOD_FIT:
                 break
     if result is None:
         return PoseMeasurement.invalid("too few target rays cross the object's height", view, time, sym, n_pix)

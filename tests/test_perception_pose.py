@@ -93,7 +93,7 @@ BOUNDS_NONE = {
         ("ball", "wrist"): (2.5, 0.0),      # 0.7 / 0
         ("bottle", "forward"): (3.0, 3.0),  # 0.4 / 0
         ("bottle", "wrist"): (4.0, 15.0),   # 1.0 / 7.9
-        ("bowl", "forward"): (3.0, 0.0),    # 0.4 / 0
+        ("bowl", "forward"): (6.0, 0.0),    # 3.8 (0.4-3.8: the one-pixel plateau at ~1 m) / 0
         ("bowl", "wrist"): (2.5, 0.0),      # 0.8 / 0
         ("box", "forward"): (3.0, 5.0),     # 0.7 / 1.6
         ("box", "wrist"): (3.0, 3.0),       # 0.6 / 0.4

@@ -247,6 +247,9 @@ class ClassicalConfig:
     balls keep their profile's 3 mm."""
     estimate_margin: float = 0.010
     """[m] extra opening when the target is estimated."""
+    estimate_uncertainty_full: float = 0.01
+    """[m] estimate uncertainty (``estimate_uncertainty``) at which the clearance and opening
+    are widened fully; a millimetre-exact fit (clean views) grasps with the true-pose profile."""
     max_back_tilt: float = 0.17
     """Largest component of the approach axis pointing back at the robot (sin 10°)."""
     w_quality: float = 0.3
@@ -309,6 +312,8 @@ class ClassicalGraspPolicy:
         self.pose_estimate = None
         self.committed_pose = None
         self.commits = 0
+        self._scatter: list = []
+        self._n_measured = 0
         self._counter = 0
         self._retries = 0
         self._align_hist = []
@@ -359,6 +364,10 @@ class ClassicalGraspPolicy:
         self.last_estimate = est
         if not est.valid or est.position is None:
             return None
+        for m in measurements:
+            if m is not None and m.valid:
+                self._scatter = (self._scatter + [float(np.linalg.norm(m.position[:2] - est.position[:2]))])[-20:]
+                self._n_measured += 1
         if est.age <= self.cfg.max_estimate_age:
             self._occluded_logged, self._visible_misses = False, 0
         elif not self._hidden_by_the_hand(obs, est):
@@ -683,17 +692,28 @@ class ClassicalGraspPolicy:
     def _profile(self, width: float):
         """The category's execution profile (``devigrasp.grasp_profiles``), widened for an
         estimated target: the profiles were tuned on true poses (±3 mm), and a fixed jaw set
-        3 mm off the object's face lands on its top under the centimetre errors of an estimate
-        (seen: a 5 cm cube's grasp stalled 3 cm above its target). With an estimator the fixed
-        jaw stands ``estimate_clearance`` off and the jaws open ``estimate_margin`` wider."""
+        3 mm off the object's face lands on its top under the centimetre errors of an estimate.
+        The fixed jaw stands up to ``estimate_clearance`` off and the jaws open up to
+        ``estimate_margin`` wider, in proportion to the estimate's uncertainty."""
         from ..grasp_profiles import profile_for
 
         prof = profile_for(self._category, width)
         if self.estimator is None:
             return prof
+        # widened as far as the estimate is uncertain: fully at a centimetre
+        k = min(1.0, self.estimate_uncertainty() / self.cfg.estimate_uncertainty_full)
         c = self.cfg.estimate_clearance.get(self._category, self.cfg.estimate_clearance["user"])
-        return prof.with_(fixed_jaw_clearance=max(prof.fixed_jaw_clearance, c),
-                          open_margin=prof.open_margin + self.cfg.estimate_margin)
+        clearance = prof.fixed_jaw_clearance + k * max(0.0, c - prof.fixed_jaw_clearance)
+        return prof.with_(fixed_jaw_clearance=clearance, open_margin=prof.open_margin + k * self.cfg.estimate_margin)
+
+    def estimate_uncertainty(self) -> float:
+        """[m] horizontal uncertainty of the fused object position: the scatter (RMS) of the
+        last 20 measurements about the estimate over the square root of how many were fused
+        (capped at 20, what a static average keeps); 1 m before any measurement."""
+        if not self._scatter:
+            return 1.0
+        rms = math.sqrt(float(np.mean(np.square(self._scatter))))
+        return rms / math.sqrt(min(self._n_measured, 20))
 
     def _open_command(self) -> float:
         """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
