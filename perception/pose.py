@@ -403,14 +403,14 @@ def estimate_support(frames: Sequence[CameraFrame] | CameraFrame, *, ring: int =
         if not isinstance(f, CameraFrame):
             raise InvalidTypeError(f"frames must be CameraFrames, got {type(f).__name__}")
         mask = f.mask
-        if np.count_nonzero(mask) < 6:
+        if np.count_nonzero(mask) < _MIN_PIXELS:
             continue
         k = 2 * ring + 1
         band = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool) & ~mask
         ok = _valid_depth(f.depth)
         band &= ok & (f.depth < 3.0)
         inner = mask & ok
-        if np.count_nonzero(band) < 6 or np.count_nonzero(inner) < 3:
+        if np.count_nonzero(band) < 4 or np.count_nonzero(inner) < 2:
             continue
         T = f.T_world_camera
 
@@ -422,7 +422,7 @@ def estimate_support(frames: Sequence[CameraFrame] | CameraFrame, *, ring: int =
         zb, zt = world_z(band), world_z(inner)
         mid = float(np.median(zt))
         low = zb[(zb < mid) & (zb > mid - max_drop)]
-        if low.size >= 4:
+        if low.size >= 3:
             heights.append(low)
     if not heights:
         return None
