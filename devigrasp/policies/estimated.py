@@ -8,8 +8,8 @@ without its privileged pose, the teacher–student gap with the perception pipel
 
 How the estimate is made: a ``ClassicalGraspPolicy(estimator)`` runs alongside on every
 observation and its commands are discarded. Its object estimate (``object_world``: the
-``perception`` estimator's target point pushed back to the object's centre, the table top seen
-around it as the base, the yaw of the mask's principal axis) replaces
+``perception`` estimator's fusion of the views' model pose fits, on the table top seen around
+the object) replaces
 ``obs.object_pose_world``, and the estimate's base height replaces ``obs.table_height``. The
 table's front face (``obs.table_front_x``, read by a teacher trained with ``table_face``) is
 withheld. Nothing else of the observation is privileged for the teacher (``learning.features``).
