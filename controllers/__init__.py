@@ -1,6 +1,6 @@
 """Whole-body control for the Unitree B1 + Z1 on Placo and Pinocchio.
 
-Imports no simulator: a bridge (``devigrasp.bridge`` for PyBullet) fills a ``RobotState``
+Imports no simulator: a bridge (``devigrasp.sim.bridge`` for PyBullet) fills a ``RobotState``
 and applies the ``Actuation`` a controller returns.
 
 - ``RobotModel`` (model.py): placo/Pinocchio model from the prepared URDF; the arm-base frame.

@@ -19,10 +19,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # runs from a checkout without installing, too
 
-from devigrasp.episode import VideoRecorder, run_task_episode  # noqa: E402
+from devigrasp.bench.episode import VideoRecorder, run_task_episode  # noqa: E402
 from devigrasp.policies import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy  # noqa: E402
 from devigrasp.task import GraspTask, TaskConfig  # noqa: E402
-from devigrasp.world import TERRAINS  # noqa: E402
+from devigrasp.sim import TERRAINS  # noqa: E402
 from perception import LEVELS  # noqa: E402
 
 

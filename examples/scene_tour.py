@@ -18,10 +18,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run from a checkout without installing, too
 
-from devigrasp.commands import write_scene_pictures  # noqa: E402
-from devigrasp.imaging import label, write_png  # noqa: E402
-from devigrasp.world import TERRAINS, World, WorldConfig  # noqa: E402
-from devigrasp.world.objects import object_library  # noqa: E402
+from devigrasp.cli.commands import write_scene_pictures  # noqa: E402
+from devigrasp.sim.imaging import label, write_png  # noqa: E402
+from devigrasp.sim import TERRAINS, World, WorldConfig  # noqa: E402
+from devigrasp.sim.objects import object_library  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,7 @@ Iteration ``i`` rolls out the mixture policy — the expert's action with probab
 expert (the teacher, or the classical ``oracle`` run alongside), adds the episodes to the
 aggregate and retrains on all of it with ``L_BC = E‖u − u*‖²`` (paper, "Training"). ``β_0 = 1``
 makes iteration 0 plain behaviour cloning. The rollouts need the simulator and live in
-``devigrasp.train``; this module only holds data and losses.
+``devigrasp.training``; this module only holds data and losses.
 
 An episode is a dict of arrays with a leading time axis ``T`` and a ``label`` (T, 9).
 """
@@ -222,7 +222,7 @@ def pointer_loss(out: dict, batch: dict, offset_scale: float = 0.01) -> tuple[to
 def previous_pointer(episode: dict) -> np.ndarray:
     """(T, 2) the ``prev`` input of ``TeacherNet.pointer`` at each step of an episode: its
     recorded ``ptr_prev`` (the learner's own previous gate and stage in a DAgger rollout,
-    ``devigrasp.train``), else the previous step's (gate open, grasp stage) of its pointer
+    ``devigrasp.training``), else the previous step's (gate open, grasp stage) of its pointer
     labels (zeros at its first step)."""
     if "ptr_prev" in episode:
         return np.asarray(episode["ptr_prev"], np.float32).reshape(-1, 2)
@@ -249,7 +249,7 @@ def train_teacher_bc(net, data: Aggregate, opt, *, epochs: int = 1, batch_size: 
         missing += [k for k in LIFT_KEYS if data.episodes and k not in data.episodes[0]]
     if missing:
         raise ValueError(f"the episodes lack {missing}: a pointer head needs episodes labelled by "
-                         f"the classical expert with its candidate (devigrasp.train)"
+                         f"the classical expert with its candidate (devigrasp.training)"
                          + (", a lift head its lift waypoints" if lift else ""))
     flat = data.flat(keys)
     if pointer:
@@ -301,7 +301,7 @@ def train_pointer_student(net, data: Aggregate, opt, *, epochs: int = 1, batch_e
     missing = sorted({k for e in data.episodes for k in need if k not in e})
     if missing:
         raise ValueError(f"the episodes lack {missing}: a pointer student needs episodes recorded for it "
-                         f"(devigrasp.train, a student config with 'pointer')")
+                         f"(devigrasp.training, a student config with 'pointer')")
     pointer_keys = TEACHER_KEYS + ("label",) + POINTER_KEYS + POINTER_PAIR_KEYS + (LIFT_KEYS if lift else ())
     losses = []
     for _ in range(epochs):

@@ -7,7 +7,7 @@ category name, so the same code serves data collection, training and ``devigrasp
 without importing the simulator (DESIGN §1: ``learning`` ← ``perception`` only).
 
 Only what ``StepObservation`` carries is used: the joint positions and velocities of the
-env's ``robot_state`` are not in it (a policy driven by ``devigrasp.episode.run_task_episode``
+env's ``robot_state`` are not in it (a policy driven by ``devigrasp.bench.episode.run_task_episode``
 never sees them), so ``s`` is a 7-number summary of the robot.
 
 Vectors (all float32):

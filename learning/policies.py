@@ -2,7 +2,7 @@
 
 ``load_policy(name, checkpoint)`` returns an object with ``reset(obs, grasps, object_size)``
 and ``act(obs) -> np.ndarray (9,)`` (normalized command), exactly what
-``devigrasp.episode.run_task_episode`` drives. ``obs`` is read by attribute (the fields of
+``devigrasp.bench.episode.run_task_episode`` drives. ``obs`` is read by attribute (the fields of
 ``devigrasp.task.StepObservation``; see ``learning.features``), so nothing here imports the
 simulator. Names: ``teacher``; ``student`` (any student); ``student-<variant>`` (``cnn``,
 ``thm``, ``tma``: the checkpoint must hold that variant with the paper's direct head);
@@ -102,7 +102,7 @@ class TeacherPolicy:
     checkpoint was trained and benched with before the command's magnitude set the force."""
 
     explore = None
-    """PPO rollouts of a pointer head (``devigrasp.train``): a ``numpy.random.Generator`` that
+    """PPO rollouts of a pointer head (``devigrasp.training``): a ``numpy.random.Generator`` that
     draws the two decisions PPO fine-tunes, the gate and the candidate it opens on
     (``_sample_decisions``); None (inference): both deterministic, as trained. Everything else
     (offsets, stage and close rules, the lift) stays the deterministic network's."""
@@ -298,7 +298,7 @@ class TeacherPolicy:
     @property
     def pointer_state(self) -> list:
         """``[gate open, grasp stage]`` (0/1) of the last ``act``: the ``prev`` input of the
-        pointer head at the next step (DAgger records it: ``devigrasp.train``)."""
+        pointer head at the next step (DAgger records it: ``devigrasp.training``)."""
         return [float(self.last_pointer is not None), float(self._last_stage)]
 
     def _arrived(self, f: dict, k: int, offset: np.ndarray) -> bool:

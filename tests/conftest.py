@@ -13,6 +13,6 @@ if os.environ.get("DEVIGRASP_TEST_CACHE"):
 
 @pytest.fixture(scope="session")
 def robot_description():
-    from devigrasp.robot import load_robot_description
+    from devigrasp.sim.robot import load_robot_description
 
     return load_robot_description()

@@ -65,7 +65,7 @@ def test_keys_seeds_and_objects_are_planned_as_documented():
         by_index.setdefault(s.index, set()).add((s.episode_seed, s.object))
     assert all(len(v) == 1 for v in by_index.values())
     # Indices cycle through a permutation of the object set: n consecutive episodes, n objects.
-    from devigrasp.world.objects import object_library
+    from devigrasp.sim.objects import object_library
 
     n = len(object_library("seen"))
     objects = [s.object for s, _ in plan_episodes(config(policies="raw", levels="easy", episodes=2 * n, seeds="0"))]

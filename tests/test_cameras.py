@@ -6,8 +6,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from devigrasp.robot import CameraMount
-from devigrasp.world.cameras import look_at, render
+from devigrasp.sim.robot import CameraMount
+from devigrasp.sim.cameras import look_at, render
 
 
 @pytest.fixture()

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from devigrasp.episode import get_task
-from devigrasp.grasps import grasps_for
+from devigrasp.bench.episode import get_task
+from devigrasp.grasps.candidates import grasps_for
 from devigrasp.policies.classical import ClassicalGraspPolicy, _box_model, _equivalent_yaws
-from devigrasp.world.objects import object_com
+from devigrasp.sim.objects import object_com
 from perception import ObjectModel, pose_error
 
 

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 
-from devigrasp.control_check import SCENARIOS, run_scenario
+from devigrasp.cli.control_check import SCENARIOS, run_scenario
 
 
 def test_stand_reach_tracks_ee_within_5mm_2deg():
@@ -51,8 +51,8 @@ def test_forced_qp_failures_fall_back_safely(monkeypatch):
     last-good torques instead (the robot stays up, trunk height within 3 cm) and reports 10
     faults, each naming QPFailure; control then resumes."""
     from controllers import RobotModel, WholeBodyController
-    from devigrasp.bridge import ControlBridge
-    from devigrasp.world import World, WorldConfig
+    from devigrasp.sim.bridge import ControlBridge
+    from devigrasp.sim import World, WorldConfig
 
     world = World(WorldConfig(object="box_cube_050", table_distance=80.0))
     try:
@@ -99,8 +99,8 @@ def test_gripper_closes_on_object_with_bounded_torque_and_reports_holding():
     import pybullet as pb
 
     from controllers import Command, RobotModel, WholeBodyController
-    from devigrasp.bridge import ControlBridge
-    from devigrasp.world import World, WorldConfig
+    from devigrasp.sim.bridge import ControlBridge
+    from devigrasp.sim import World, WorldConfig
 
     world = World(WorldConfig(object="box_cube_050", table_distance=80.0))
     try:

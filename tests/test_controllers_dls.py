@@ -11,7 +11,7 @@ from controllers.errors import ConfigError
 
 @pytest.fixture(scope="module")
 def urdf():
-    from devigrasp.robot import load_robot_description
+    from devigrasp.sim.robot import load_robot_description
 
     return load_robot_description().urdf_path
 

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from devigrasp import grasp_profiles as GP
-from devigrasp import robot as R
-from devigrasp.grasps import grasp_point_pose
-from devigrasp.world import objects as O
+from devigrasp.grasps import profiles as GP
+from devigrasp.sim import robot as R
+from devigrasp.grasps.candidates import grasp_point_pose
+from devigrasp.sim import objects as O
 
 
 def test_every_category_has_a_profile_inside_the_pads():
@@ -46,7 +46,7 @@ def test_grasp_point_pose_matches_the_old_hard_coded_shift():
 
 
 def test_open_command_is_width_plus_margin_clipped_like_the_task():
-    from devigrasp.task import gripper_open_angle
+    from devigrasp.task.grasp_task import gripper_open_angle
 
     p = GP.PROFILES["box"]
     for w in (0.004, 0.03, 0.05, 0.068):
@@ -73,7 +73,7 @@ def test_edge_rule_needs_the_top_edge_within_the_jaws_reach():
 
 @pytest.fixture(scope="module")
 def lab():
-    from devigrasp.grasplab import GraspLab
+    from devigrasp.grasps.lab import GraspLab
 
     lab = GraspLab()
     yield lab
@@ -90,7 +90,7 @@ def test_lab_lifts_box_and_ball_with_the_profiles(lab, name):
 
 
 def test_lab_summary_and_cli(tmp_path, capsys):
-    from devigrasp import grasplab
+    from devigrasp.grasps import lab as grasplab
 
     out = tmp_path / "lab.json"
     assert grasplab.main(["--object", "bowl_soup_140", "--trials", "1", "--json", str(out), "--quiet"]) == 0
@@ -107,7 +107,7 @@ def test_lab_summary_and_cli(tmp_path, capsys):
 @pytest.mark.parametrize("category", O.CATEGORIES)
 def test_lab_category_lift_rate(category):
     """Every category lifts in at least 75 % of 6 seeded trials per object (about 1 min each)."""
-    from devigrasp.grasplab import run_study, summarize
+    from devigrasp.grasps.lab import run_study, summarize
 
     names = [s.name for s in O.object_library() if s.category == category]
     rate = summarize(run_study(names, 6))["overall"]["rate"]

@@ -16,10 +16,10 @@ import pybullet
 import pytest
 import trimesh
 
-from devigrasp import grasps as G
-from devigrasp import robot as R
-from devigrasp._pybullet import connect
-from devigrasp.world import objects as O
+from devigrasp.grasps import candidates as G
+from devigrasp.sim import robot as R
+from devigrasp.sim._pybullet import connect
+from devigrasp.sim import objects as O
 
 BOX = (0.05, 0.04, 0.06)  # extents [m]
 CYL = (0.025, 0.08)  # radius, height [m]
@@ -277,7 +277,7 @@ def test_pinch_x_moves_the_stator_and_grasp_point_along_the_approach():
 def test_shipped_sets_hold_the_profiles_feasible_grasps():
     """Wide boxes get pinches deep enough for the top-edge rule; the marker lying on the table
     gets candidates (checked at the profile's pinch_x); the stored pinch_x is the profile's."""
-    from devigrasp import grasp_profiles as GP
+    from devigrasp.grasps import profiles as GP
 
     for name in ("box_tea_120", "box_cracker_180", "box_soap_095", "tool_marker_140"):
         spec = O.resolve_object(name)

@@ -1,5 +1,5 @@
 """Smoke: ``devigrasp train teacher|student`` for a few steps on the real env, then the
-checkpoints drive ``devigrasp.episode.run_task_episode`` through ``make_policy`` (the bench's
+checkpoints drive ``devigrasp.bench.episode.run_task_episode`` through ``make_policy`` (the bench's
 path), and ``--resume`` continues a finished run without redoing it."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def _train(tmp_path, kind, cfg, name):
 
 
 def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
-    from devigrasp.episode import get_task, make_policy, run_task_episode
+    from devigrasp.bench.episode import get_task, make_policy, run_task_episode
 
     teacher = {"kind": "teacher", "max_steps": 6, "model": {"hidden": [32], "d": 16, "d_g": 16, "d_o": 8},
                "dagger": {"iterations": 2, "episodes": 1, "epochs": 1, "batch": 4},
@@ -59,7 +59,7 @@ def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
 def test_shipped_configs_load():
     from pathlib import Path
 
-    from devigrasp.train import load_config, resolve_checkpoint
+    from devigrasp.training.train import load_config, resolve_checkpoint
 
     paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "learning").glob("*.json"))
     assert len(paths) >= 4
@@ -74,7 +74,7 @@ def test_shipped_configs_load():
 def test_ppo_fine_tunes_the_shipped_pointer_teachers_decisions(tmp_path, monkeypatch):
     """The shipped config's path (init_checkpoint, no DAgger, DecisionPPO) for two updates of
     12 steps; the anchor starts at 0 and the checkpoint stays a pointer teacher the bench runs."""
-    from devigrasp.episode import get_task, make_policy, run_task_episode
+    from devigrasp.bench.episode import get_task, make_policy, run_task_episode
 
     monkeypatch.chdir(tmp_path)  # the shipped checkpoint is found from the repository's root
     cfg = {"kind": "teacher", "max_steps": 8, "init_checkpoint": "assets/models/teacher_pointer_lift.pt",
@@ -109,7 +109,7 @@ def test_dagger_rollout_records_the_learners_own_pointer_memory():
     import numpy as np
     import torch
 
-    from devigrasp.train import TrainConfig, Worker, _state_bytes
+    from devigrasp.training.train import TrainConfig, Worker, _state_bytes
     from learning import checkpoint as ckpt
     from learning.dagger import previous_pointer
 
@@ -144,7 +144,7 @@ def test_dagger_lift_labels_are_the_experts_waypoint_in_its_grasps_frame():
 
     import numpy as np
 
-    from devigrasp.train import Worker
+    from devigrasp.training.train import Worker
     from learning.features import anchor_row, candidate_frame, rotation_from_6d
 
     T_ab = np.eye(4)
@@ -168,7 +168,7 @@ def test_the_shipped_teacher_runs_on_the_thm_estimate():
     """``--policy teacher-thm`` through the bench's path: the teacher network on the thm
     estimate at level difficult, the classical policy driving until a first estimate."""
     from devigrasp.bench.runner import default_checkpoint
-    from devigrasp.episode import get_task, make_policy, run_task_episode
+    from devigrasp.bench.episode import get_task, make_policy, run_task_episode
 
     task = get_task("flat", "difficult", "mug_classic_090", max_steps=12)
     policy = make_policy("teacher-thm", str(default_checkpoint("teacher-thm")))

@@ -589,13 +589,13 @@ def test_pointer_head_config_errors():
         TeacherConfig(head="pointer", pooling="mean")
     with pytest.raises(ValueError, match="no pointer head"):
         TeacherNet(TeacherConfig(hidden=(8,), d=4, d_g=4, d_o=4)).pointer(_teacher_batch())
-    from devigrasp.train import TrainConfig
+    from devigrasp.training.train import TrainConfig
 
     with pytest.raises(ValueError, match="not both"):
         TrainConfig.from_dict({"kind": "teacher", "model": {"head": "pointer"}, "init_checkpoint": "t.pt"})
     with pytest.raises(ValueError, match="temperature"):
         TrainConfig.from_dict({"kind": "teacher", "ppo": {"iterations": 3, "gate_temperature": 0.0}})
-    from devigrasp.train import resolve_checkpoint
+    from devigrasp.training.train import resolve_checkpoint
 
     with pytest.raises(ValueError, match="does not exist"):
         resolve_checkpoint("assets/models/no_such_teacher.pt")
@@ -843,7 +843,7 @@ def test_pointer_rpy_delta_is_the_classical_policys():
     (the rotations at gimbal lock included)."""
     from controllers.model import rpy_to_matrix
     from devigrasp.policies.classical import _rpy_delta
-    from devigrasp.task import ACTION_SCALE
+    from devigrasp.task.grasp_task import ACTION_SCALE
     from learning.features import COMMAND_SCALE, rpy_delta, rpy_matrix
 
     assert np.array_equal(COMMAND_SCALE, ACTION_SCALE)
@@ -973,7 +973,7 @@ def test_pinned_kernels_give_the_same_bits_on_another_instruction_set():
 
 
 def test_the_bench_pins_the_kernels_before_torch_loads():
-    code = ("import os, sys; from devigrasp.episode import make_policy; "
+    code = ("import os, sys; from devigrasp.bench.episode import make_policy; "
             f"make_policy('teacher', {str(ROOT / 'assets' / 'models' / 'teacher_pointer_lift.pt')!r}); "
             "import torch; print(torch.backends.cpu.get_cpu_capability(), os.environ['MKL_CBWR'])")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)

@@ -15,7 +15,7 @@ import pybullet
 import pybullet_data
 import pytest
 
-from devigrasp.world import objects as O
+from devigrasp.sim import objects as O
 
 TABLE_TOP_Z = 0.4  # [m]
 GRID_M = 0.4  # spacing of the objects on the test table: they never touch
@@ -40,7 +40,7 @@ def _client_with_table(half_xy=(1.5, 1.5)) -> int:
     iterations) with a static table."""
     c = pybullet.connect(pybullet.DIRECT)
     pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
-    from devigrasp.world import WorldConfig
+    from devigrasp.sim import WorldConfig
 
     pybullet.setPhysicsEngineParameter(fixedTimeStep=0.002, numSolverIterations=WorldConfig().solver_iterations,
                                        physicsClientId=c)

@@ -174,7 +174,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
     """One DAgger iteration of 2 short episodes at difficult, the pointer part started from
     the shipped teacher; the checkpoint then runs behind the estimator as ``--policy student``."""
     from devigrasp.cli import main
-    from devigrasp.episode import get_task, make_policy, run_task_episode
+    from devigrasp.bench.episode import get_task, make_policy, run_task_episode
     from devigrasp.policies.estimated import EstimatedPosePolicy
 
     monkeypatch.chdir(tmp_path)
@@ -186,7 +186,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
     assert main(["train", "student", "--config", "c.json", "--out", "out", "--no-progress"]) == 0
     doc = json.loads((tmp_path / "out" / "student.json").read_text())
     assert doc["config"]["pointer"]["lift_head"] is True, "the pointer part took the teacher's config"
-    from devigrasp.train import load_episodes
+    from devigrasp.training.train import load_episodes
 
     eps = load_episodes(tmp_path / "out" / "data" / "iter_000.npz")
     assert len(eps) == 2 and all(len(e["label"]) == 10 for e in eps)
@@ -205,7 +205,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
 
 
 def test_config_validation_names_the_choices():
-    from devigrasp.train import TrainConfig
+    from devigrasp.training.train import TrainConfig
 
     with pytest.raises(ValueError, match="oracle, teacher, raw, ema, kalman, thm"):
         TrainConfig.from_dict({"kind": "student", "labeler": "lidar"})

@@ -10,7 +10,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from devigrasp.robot import (
+from devigrasp.sim.robot import (
     ARM_JOINTS, LEG_JOINTS, RobotDescription, RobotModelError, locate_urdf, prepare_urdf,
 )
 
@@ -79,7 +79,7 @@ def test_jaws_leave_a_gap_when_open(robot_description):
     A probe sphere of 70 % of the local gap, centred between the pads 14 mm behind the tips,
     touches neither jaw at q = -0.3 and -0.6 rad.
     """
-    from devigrasp.robot import FIXED_PAD_Z, GRASP_X, GRIPPER_PIVOT_X
+    from devigrasp.sim.robot import FIXED_PAD_Z, GRASP_X, GRIPPER_PIVOT_X
 
     c, body, _ = _load(robot_description.urdf_path, fixed=True)
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devigrasp.task import ACTION_SCALE, GraspTask, TaskConfig, TaskError, denormalize_action, normalize_action
+from devigrasp.task.grasp_task import ACTION_SCALE, GraspTask, TaskConfig, TaskError, denormalize_action, normalize_action
 
 
 def _drive_to_pregrasp(task, pol, obs, max_steps: int = 80):
@@ -61,7 +61,7 @@ def test_bad_actions_and_levels_are_rejected(task):
 
 def test_short_seeded_episode_is_bit_for_bit_reproducible(task):
     from devigrasp.policies import ClassicalGraspPolicy
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
 
     def roll(seed):
         obs = task.reset(seed)
@@ -86,7 +86,7 @@ def test_lost_target_makes_the_policy_stop(task):
     """After a few steps with the target in view, every view goes blank: within the estimate's
     age limit the policy stops the base, and the hand only holds its ready pose (turned to look
     where the target was last seen) instead of walking on toward a stale goal."""
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -106,7 +106,7 @@ def test_lost_target_makes_the_policy_stop(task):
     last = actions[-1]
     assert pol.phase == Phase.WAIT
     assert last[7] == 0 and last[8] == 0, "the base must stop"
-    from devigrasp.task import denormalize_action
+    from devigrasp.task.grasp_task import denormalize_action
 
     u = denormalize_action(last)
     ready = np.asarray(pol.cfg.ready_position)
@@ -121,9 +121,9 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
     estimate: a real loss): the hand first stands still, then goes back to the pose that looks
     at the last estimate (never toward the grasp), the base never moves and the gripper stays
     open; the plan restarts at the pre-grasp."""
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
-    from devigrasp.task import denormalize_action
+    from devigrasp.task.grasp_task import denormalize_action
 
     obs = task.reset(5)
     pol = ClassicalGraspPolicy("thm")
@@ -154,7 +154,7 @@ def test_target_hidden_by_the_hand_is_held_then_counts_as_lost(task):
     """In the pre-grasp the jaws fill both views (no mask, every depth 5 cm from the camera):
     the target is hidden, not gone, so the hand keeps on with the held estimate past
     ``max_estimate_age``, up to ``occluded_max_age``; then the usual stop and wait."""
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -185,7 +185,7 @@ def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_c
     re-approach, they are tried again rather than re-approaching to the timeout."""
     from dataclasses import replace
 
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from controllers.model import matrix_to_rpy
 
@@ -217,7 +217,7 @@ def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_c
 def test_the_retreat_carries_on_without_the_target_and_align_then_waits(task):
     """A retreat backs off to a fixed pose: losing the target there does not stop it; the
     ALIGN after it waits for the target as usual."""
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -241,7 +241,7 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     """DAgger's hook for a pointer-head learner: the oracle switches its pre-grasp to the
     learner's candidate when that one is reachable, and refuses outside the pre-grasp, for
     an excluded candidate, and for an estimator-driven policy."""
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(2)
@@ -271,7 +271,7 @@ def test_check_env_passes():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
 
-    import devigrasp.env  # noqa: F401  (registers the id)
+    import devigrasp.task.env  # noqa: F401  (registers the id)
 
     env = gym.make("devigrasp/DeViGrasp-v0", level="easy", objects="box_cube_050", n_grasps=16)
     try:
@@ -303,7 +303,7 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     from dataclasses import replace
 
     from controllers.model import matrix_to_rpy
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from devigrasp.policies.classical import ClassicalConfig
 
@@ -360,9 +360,9 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     import math
     from dataclasses import replace
 
-    from devigrasp.grasps import grasps_for
+    from devigrasp.grasps.candidates import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
-    from devigrasp.task import denormalize_action
+    from devigrasp.task.grasp_task import denormalize_action
 
     obs = task.reset(2)
     pol = ClassicalGraspPolicy("oracle")
@@ -421,7 +421,7 @@ def test_the_privileged_table_front_is_where_a_ray_hits_the_table(task):
 
 
 def test_the_cached_task_sees_again_after_a_teachers_rollout_turned_its_views_off():
-    from devigrasp.episode import get_task
+    from devigrasp.bench.episode import get_task
 
     task = get_task("flat", "none", "mug_classic_090", render_views=False)   # as a teacher's DAgger rollout
     assert not task.config.render_views and task.reset(0).views == {}

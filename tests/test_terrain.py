@@ -6,7 +6,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from devigrasp.world.terrain import TERRAINS, Terrain, TerrainError, terrain_config
+from devigrasp.sim.terrain import TERRAINS, Terrain, TerrainError, terrain_config
 
 
 @pytest.mark.parametrize("kind", TERRAINS)

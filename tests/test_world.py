@@ -8,8 +8,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from devigrasp.world import TERRAINS, World, WorldConfig
-from devigrasp.world.terrain import TerrainError
+from devigrasp.sim import TERRAINS, World, WorldConfig
+from devigrasp.sim.terrain import TerrainError
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_robot_starts_standing_on_the_ground(flat_world):
 def test_bad_names_list_the_valid_choices():
     with pytest.raises(TerrainError, match="flat, rough, slope, stairs"):
         WorldConfig(terrain="mud")
-    from devigrasp.world.objects import ObjectError
+    from devigrasp.sim.objects import ObjectError
 
     with World(WorldConfig(object="no_such_thing")) as world, pytest.raises(ObjectError, match="mug_classic_090"):
         world.reset(0)

@@ -1,6 +1,6 @@
 """DeViGrasp-Bench runner: episodes in, the paper's tables out.
 
-The task provides the episode function (``devigrasp.task:run_episode``, signature
+The episode function (``devigrasp.bench.episode:run_episode``, signature
 ``run_episode(spec: EpisodeSpec) -> EpisodeResult``); this package plans the episode grid,
 runs it serially, on a process pool or on Ray, stores each finished episode durably in
 ``DIR/episodes.jsonl`` (resumable after any crash), and writes ``summary.json``,

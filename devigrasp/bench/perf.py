@@ -25,11 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..perf import median_ms
-
 from .spec import EpisodeResult, EpisodeSpec
 
 BUSY_WORK_ENV = "DEVIGRASP_BUSY_WORK"
+
+
+def median_ms(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls [ms]."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
 
 
 def busy_work(iterations: int) -> float:

@@ -44,7 +44,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
-from ..paths import ASSETS_DIR
+from ..sim.paths import ASSETS_DIR
 from .metrics import summarize
 from .pose import POSE_FIELDS
 from .spec import (
@@ -60,6 +60,7 @@ from .spec import (
     check_choice,
     check_policy,
     check_user_objects,
+    episode_fn_path,
     episode_seed,
     is_learned,
     object_entries,
@@ -193,7 +194,7 @@ class BenchConfig:
 
     def fixed_settings(self) -> dict[str, Any]:
         """Settings an episode depends on beyond its key: fixed for a results folder."""
-        return {"episode_fn": self.episode_fn, "max_steps": self.max_steps,
+        return {"episode_fn": episode_fn_path(self.episode_fn), "max_steps": self.max_steps,
                 **{f"checkpoint[{p}]": c for p, c in self.checkpoints.items()}}
 
 
@@ -228,14 +229,14 @@ def plan_episodes(config: BenchConfig, out: str | os.PathLike | None = None) -> 
 @lru_cache(maxsize=8)
 def load_episode_fn(path: str) -> Callable[[EpisodeSpec], EpisodeResult]:
     """Import ``module:function``; ``EpisodeFunctionError`` says clearly what is missing."""
-    module_name, _, attr = path.partition(":")
+    module_name, _, attr = episode_fn_path(path).partition(":")
     if not module_name or not attr:
         raise EpisodeFunctionError(f"episode function must be 'module:function', got {path!r}")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         if exc.name and module_name.startswith(exc.name):
-            hint = (" (the real episode function, devigrasp/task.py, is not in this checkout yet)"
+            hint = (" (the real episode function, devigrasp/bench/episode.py, is not in this checkout yet)"
                     if path == DEFAULT_EPISODE_FN else "")
             raise EpisodeFunctionError(f"episode function {path!r} is not available: no module {exc.name!r}"
                                        f"{hint}; name another with --episode-fn MODULE:FUNCTION") from exc

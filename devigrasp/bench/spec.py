@@ -2,7 +2,7 @@
 ``EpisodeResult`` out, and the valid names that key an episode.
 
 An episode function has the signature ``run_episode(spec: EpisodeSpec) -> EpisodeResult``
-and is named by an import path string (``"devigrasp.task:run_episode"``), so worker
+and is named by an import path string (``"devigrasp.bench.episode:run_episode"``), so worker
 processes and Ray tasks import it themselves. It must be deterministic in ``spec``: the same
 spec gives the same result whichever worker runs it (wall times aside).
 
@@ -34,8 +34,16 @@ from typing import Any
 
 import numpy as np
 
-DEFAULT_EPISODE_FN = "devigrasp.task:run_episode"
+DEFAULT_EPISODE_FN = "devigrasp.bench.episode:run_episode"
 """Import path of the real episode function (``module:function``)."""
+
+RENAMED_EPISODE_FNS = {"devigrasp.task:run_episode": DEFAULT_EPISODE_FN}
+"""Episode-function paths that older results folders record, and where that function is now."""
+
+
+def episode_fn_path(path: str) -> str:
+    """``path`` with a renamed episode function resolved to its current import path."""
+    return RENAMED_EPISODE_FNS.get(path, path)
 
 DEFAULT_MAX_STEPS = 150
 """Episode limit in high-level steps (DESIGN §3)."""
@@ -86,8 +94,8 @@ def valid_levels() -> tuple[str, ...]:
 
 
 def valid_terrains() -> tuple[str, ...]:
-    """Terrain names, from ``devigrasp.world.TERRAINS``."""
-    from ..world.terrain import TERRAINS  # noqa: PLC0415
+    """Terrain names, from ``devigrasp.sim.terrain.TERRAINS``."""
+    from ..sim.terrain import TERRAINS  # noqa: PLC0415
 
     return tuple(TERRAINS)
 
@@ -150,7 +158,7 @@ def objects_label(objects: str) -> str:
 def object_entries(objects: str) -> tuple[ObjectEntry, ...]:
     """The objects of a canonical object set, in a stable order (library order, or sorted files)."""
     if objects in OBJECT_SETS:
-        from ..world.objects import object_library  # noqa: PLC0415
+        from ..sim.objects import object_library  # noqa: PLC0415
 
         return tuple(ObjectEntry(s.name, s.category, s.split) for s in object_library(objects))
     path = Path(objects)
@@ -168,7 +176,7 @@ def object_entries(objects: str) -> tuple[ObjectEntry, ...]:
 
 def check_user_objects(entries: tuple[ObjectEntry, ...]) -> None:
     """Prepare user files with ``resolve_object`` so a bad mesh fails before any episode."""
-    from ..world.objects import ObjectError, resolve_object  # noqa: PLC0415
+    from ..sim.objects import ObjectError, resolve_object  # noqa: PLC0415
 
     for e in entries:
         if e.category == "user":

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .spec import BenchConfigError, BenchError
+from .spec import BenchConfigError, BenchError, episode_fn_path
 
 EPISODES_FILE = "episodes.jsonl"
 RUN_FILE = "run.json"
@@ -149,6 +149,8 @@ def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapp
     path = Path(out) / RUN_FILE
     info: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"fixed": dict(fixed), "runs": []}
     old = info.get("fixed", {})
+    if "episode_fn" in old:  # a folder that recorded the function under its old path
+        old["episode_fn"] = episode_fn_path(old["episode_fn"])
     diff = {k: (old.get(k), v) for k, v in fixed.items() if k in old and old[k] != v}
     if diff:
         what = "; ".join(f"{k}: folder has {a!r}, this run asks {b!r}" for k, (a, b) in diff.items())

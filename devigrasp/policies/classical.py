@@ -50,7 +50,7 @@ attention), for each candidate transformed into the arm-base frame by the curren
 - ``com`` = exp(−d / 5 cm), d the horizontal distance from the pinch point to the object's
   centre of mass: a hammer pinched at the end of its handle (14 cm from the centre of mass,
   which sits in the head) turned out of the jaws 3 cm into the lift;
-- plus the object's execution profile (``devigrasp.grasp_profiles``): ``tilt_weight ·
+- plus the object's execution profile (``devigrasp.grasps.profiles``): ``tilt_weight ·
   tilt_score(−approach·z)`` and −1 for a candidate that breaks the profile's geometry (a box
   pinched too shallow for the closing jaw's tip, a cap pinched too near its top), so such
   candidates are tried last. The pinch point, fixed-jaw clearance and opening come from the
@@ -79,7 +79,7 @@ from controllers.model import matrix_to_rpy, rpy_to_matrix
 from perception import point_visibility
 from perception.pose import ObjectModel, estimate_pose, estimate_support
 
-from ..task import ACTION_SCALE, StepObservation, normalize_action
+from ..task.grasp_task import ACTION_SCALE, StepObservation, normalize_action
 
 CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
 
@@ -172,7 +172,7 @@ class ClassicalConfig:
     the policy held an empty hand to the timeout: a 5 cm cube pinched off-centre slid out
     at 0.25 m)."""
     follow_goal: bool = False
-    """DAgger labelling (``devigrasp.train`` sets it): the lift continues from the remaining
+    """DAgger labelling (``devigrasp.training`` sets it): the lift continues from the remaining
     waypoint nearest the accumulated goal, which a learner may have moved ahead of the path.
     Off for the classical policy itself: skipping ahead by position dropped the path's
     rotations and tilted the robot with a screwdriver (held-out seeds, oracle)."""
@@ -281,7 +281,7 @@ class ClassicalGraspPolicy:
         from controllers import ArmKinematics, DLSArmIK
 
         if urdf_path is None:
-            from ..robot import load_robot_description
+            from ..sim.robot import load_robot_description
 
             urdf_path = load_robot_description().urdf_path
         self.ik = DLSArmIK(ArmKinematics(urdf_path), lam=0.05)
@@ -291,8 +291,8 @@ class ClassicalGraspPolicy:
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, obs: StepObservation, grasps, object_size, com=None) -> None:
-        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame; ``com``: the
-        object's centre of mass in that frame (``devigrasp.world.objects.object_com``; None:
+        """``grasps``: a ``devigrasp.grasps.candidates.GraspSet`` in the object frame; ``com``: the
+        object's centre of mass in that frame (``devigrasp.sim.objects.object_com``; None:
         the footprint's centre)."""
         if self.estimator is not None:
             self.estimator.reset()
@@ -466,7 +466,7 @@ class ClassicalGraspPolicy:
                     continue  # this candidate already failed in this episode
                 width = float(self.grasps.widths[i])
                 # per-category execution geometry (grasp_profiles: pinch position along the
-                # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasplab
+                # jaws, fixed-jaw clearance, top-edge rule), measured in devigrasp.grasps.lab
                 prof = self._profile(width)
                 T_exec, feasible = prof.execution_pose(self.grasps.poses[i], width, self.size)
                 T_gp = T_ab_obj @ T_exec
@@ -690,12 +690,12 @@ class ClassicalGraspPolicy:
         return obs.arm_base_world @ _pose(cfg.ready_position, (0.0, pitch, yaw))
 
     def _profile(self, width: float):
-        """The category's execution profile (``devigrasp.grasp_profiles``), widened for an
+        """The category's execution profile (``devigrasp.grasps.profiles``), widened for an
         estimated target: the profiles were tuned on true poses (±3 mm), and a fixed jaw set
         3 mm off the object's face lands on its top under the centimetre errors of an estimate.
         The fixed jaw stands up to ``estimate_clearance`` off and the jaws open up to
         ``estimate_margin`` wider, in proportion to the estimate's uncertainty."""
-        from ..grasp_profiles import profile_for
+        from ..grasps.profiles import profile_for
 
         prof = profile_for(self._category, width)
         if self.estimator is None:
@@ -773,7 +773,7 @@ class ClassicalGraspPolicy:
     def adopt(self, obs: StepObservation, index: int) -> bool:
         """Switch the pre-grasp to candidate ``index`` (true yaw) when it is reachable and not
         excluded; True if the plan now uses it. Only in the pre-grasp phase, and only for the
-        ``oracle`` (its object pose is exact). DAgger (``devigrasp.train``) calls it with the
+        ``oracle`` (its object pose is exact). DAgger (``devigrasp.training``) calls it with the
         candidate a pointer-head learner drives to, so that the expert's labels (which stage,
         which offset) refer to the learner's grasp rather than to a near-equal one of its own."""
         if self.estimator is not None or self.phase != Phase.PREGRASP or self._plan is None:

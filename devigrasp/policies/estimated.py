@@ -49,8 +49,10 @@ import dataclasses
 
 import numpy as np
 
-from ..bench.spec import ESTIMATED_TEACHER_ESTIMATORS
-from .classical import ClassicalGraspPolicy
+from .classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
+
+ESTIMATED_TEACHER_ESTIMATORS = tuple(e for e in CLASSICAL_ESTIMATORS if e != "oracle")
+"""The estimators a ``teacher-<estimator>`` policy can run on (``oracle``'s pose is the true one)."""
 
 
 class EstimatedPosePolicy:

@@ -26,8 +26,8 @@ def run_benchmarks(repeats: int = 50) -> dict[str, float]:
         WholeBodyController,
     )
 
-    from .bridge import ControlBridge
-    from .world import World, WorldConfig
+    from ..sim.bridge import ControlBridge
+    from ..sim import World, WorldConfig
 
     out: dict[str, float] = {}
     world = World(WorldConfig(object="box_cube_050", table_distance=80.0))

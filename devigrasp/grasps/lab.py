@@ -49,10 +49,10 @@ from typing import Callable, Sequence
 import numpy as np
 import pybullet as pb
 
-from . import grasp_profiles as GP
-from .grasps import NoGraspFound, grasps_for, pose_matrix
-from .world import World, WorldConfig
-from .world import objects as O
+from . import profiles as GP
+from .candidates import NoGraspFound, grasps_for, pose_matrix
+from ..sim import World, WorldConfig
+from ..sim import objects as O
 
 OUTCOMES = ("lifted", "missed", "dropped", "knocked", "unreachable")
 
@@ -134,7 +134,7 @@ class GraspLab:
         self.world = World(WorldConfig())
         self.ik = DLSArmIK(ArmKinematics(self.world.robot.urdf_path), lam=0.05)
         self.q_home = np.array([self.world.robot.arm_home[j] for j in self.world.robot.arm_joints])
-        from .policies.classical import ClassicalConfig
+        from ..policies.classical import ClassicalConfig
 
         pc = ClassicalConfig()
         self.weights = (pc.w_quality, pc.w_top, pc.w_clear, pc.w_near)

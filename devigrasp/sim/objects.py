@@ -66,8 +66,8 @@ import pybullet
 import scipy.spatial
 import trimesh
 
-from devigrasp._pybullet import connect
-from devigrasp.paths import ASSETS_DIR, cache_dir
+from devigrasp.sim._pybullet import connect
+from devigrasp.sim.paths import ASSETS_DIR, cache_dir
 
 CATEGORIES = ("bowl", "ball", "box", "bottle", "mug", "tool")
 """Library categories; ``mug`` covers cups and mugs. User files have category ``"user"``."""

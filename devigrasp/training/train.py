@@ -50,7 +50,7 @@ import numpy as np
 
 from learning.ppo_config import PPOConfig
 
-from .bench.spec import ESTIMATED_TEACHER_ESTIMATORS
+from ..bench.spec import ESTIMATED_TEACHER_ESTIMATORS
 
 KINDS = ("teacher", "student")
 ESTIMATOR_LABELERS = ESTIMATED_TEACHER_ESTIMATORS
@@ -172,7 +172,7 @@ class TrainConfig:
 def resolve_checkpoint(path) -> Path:
     """A config's checkpoint path: as given if it exists (relative to the working directory),
     else relative to the repository's root (``assets/models/...`` from anywhere)."""
-    from .paths import REPO_DIR
+    from ..sim.paths import REPO_DIR
 
     p = Path(path).expanduser()
     if not p.exists() and not p.is_absolute() and (REPO_DIR / p).exists():
@@ -196,8 +196,8 @@ def load_config(path, kind: str) -> TrainConfig:
 def graspable_objects(objects: str) -> list[str]:
     """The split's objects that have offline grasp candidates (an object whose cached set is
     empty cannot be grasped by the expert either; it is left out of training, with a note)."""
-    from .grasps import NoGraspFound, grasps_for
-    from .world.objects import object_library, resolve_object
+    from ..grasps.candidates import NoGraspFound, grasps_for
+    from ..sim.objects import object_library, resolve_object
 
     specs = object_library(objects) if objects in ("seen", "unseen") else [resolve_object(objects)]
     names, skipped = [], []
@@ -262,13 +262,13 @@ class Worker:
             from learning.policies import TeacherPolicy
 
             return TeacherPolicy(self._teacher)
-        from .policies.classical import ClassicalGraspPolicy
+        from ..policies.classical import ClassicalGraspPolicy
 
         # the expert's lift follows the learner's goal (ClassicalConfig.follow_goal)
         return ClassicalGraspPolicy(self.cfg.labeler, self._expert_config())
 
     def _expert_config(self):
-        from .policies.classical import ClassicalConfig
+        from ..policies.classical import ClassicalConfig
 
         return ClassicalConfig(follow_goal=True, lift_label_lookahead=self.cfg.dagger.lift_lookahead)
 
@@ -281,9 +281,9 @@ class Worker:
         from learning.features import StudentFeaturizer, TeacherFeaturizer
         from learning.policies import StudentPolicy, TeacherPolicy
 
-        from .episode import get_task
-        from .grasps import grasps_for
-        from .world.objects import object_com
+        from ..bench.episode import get_task
+        from ..grasps.candidates import grasps_for
+        from ..sim.objects import object_com
 
         cfg = self.cfg
         if cfg.kind == "student" and model_cfg.get("pointer"):
@@ -376,10 +376,10 @@ class Worker:
         from learning.features import N_E, N_G, N_XI_TEACHER, candidate_pose, grasp_candidates, nearest_candidate
         from learning.policies import PointerStudentPolicy
 
-        from .episode import get_task
-        from .grasps import grasps_for
-        from .policies.estimated import EstimatedPosePolicy
-        from .world.objects import object_com
+        from ..bench.episode import get_task
+        from ..grasps.candidates import grasps_for
+        from ..policies.estimated import EstimatedPosePolicy
+        from ..sim.objects import object_com
 
         cfg = self.cfg
         t0 = time.perf_counter()
@@ -542,7 +542,7 @@ class Worker:
 
         from learning.policies import as_batch
 
-        from . import env as _env  # noqa: F401  (registers the id)
+        from ..task import env as _env  # noqa: F401  (registers the id)
 
         cfg = self.cfg
         net = self._net("teacher", model_cfg, state)

@@ -106,10 +106,10 @@ import numpy as np
 import pybullet
 import trimesh
 
-from devigrasp import robot as R
-from devigrasp._pybullet import connect
-from devigrasp.paths import ASSETS_DIR, cache_dir
-from devigrasp.world import objects as O
+from devigrasp.sim import robot as R
+from devigrasp.sim._pybullet import connect
+from devigrasp.sim.paths import ASSETS_DIR, cache_dir
+from devigrasp.sim import objects as O
 
 SAMPLER_VERSION = 3
 """Bump when the sampler's output changes for the same inputs (invalidates every cache)."""
@@ -715,7 +715,7 @@ def _profile_geometry(target: _Target, poses: np.ndarray, widths: np.ndarray, id
     other profiles). Only ``idx`` are
     evaluated; the others keep GRASP_X, the width rule's opening and feasible = False.
     """
-    from devigrasp import grasp_profiles as GP
+    from devigrasp.grasps import profiles as GP
 
     n = len(poses)
     pinch_x = np.full(n, R.GRASP_X)
@@ -1110,6 +1110,3 @@ def main_args(args: CliArgs) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     return main_args(parse_args(argv))
 
-
-if __name__ == "__main__":
-    sys.exit(main())

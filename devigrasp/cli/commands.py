@@ -17,7 +17,7 @@ def _objects_add(parser: argparse.ArgumentParser) -> None:
 
 
 def _objects_main(args: argparse.Namespace) -> int:
-    from .world.objects import describe_library
+    from ..sim.objects import describe_library
 
     rows = describe_library()
     if args.split:
@@ -38,7 +38,7 @@ objects = types.SimpleNamespace(add_arguments=_objects_add, main=_objects_main)
 
 # -- devigrasp scene --------------------------------------------------------------------------
 def _scene_add(parser: argparse.ArgumentParser) -> None:
-    from .world.terrain import TERRAINS
+    from ..sim.terrain import TERRAINS
 
     parser.add_argument("--terrain", default="flat", help=f"one of {', '.join(TERRAINS)} (default flat)")
     parser.add_argument("--object", default=None, help="library object name or a .urdf/.obj/.stl path")
@@ -49,7 +49,7 @@ def _scene_add(parser: argparse.ArgumentParser) -> None:
 
 def write_scene_pictures(world, out: Path, prefix: str = "") -> list[Path]:
     """Overview PNG plus forward/wrist mask, depth and RGB PNGs of the world as it is."""
-    from .imaging import depth_to_bgr, label, mask_to_bgr, write_png
+    from ..sim.imaging import depth_to_bgr, label, mask_to_bgr, write_png
 
     out = Path(out)
     paths = [write_png(out / f"{prefix}overview.png", world.render_overview(), rgb=True)]
@@ -62,7 +62,7 @@ def write_scene_pictures(world, out: Path, prefix: str = "") -> list[Path]:
 
 
 def _scene_main(args: argparse.Namespace) -> int:
-    from .world import World, WorldConfig
+    from ..sim import World, WorldConfig
 
     cfg = WorldConfig(terrain=args.terrain) if args.object is None else WorldConfig(terrain=args.terrain, object=args.object)
     with World(cfg, gui=args.gui) as world:

@@ -14,14 +14,14 @@ import sys
 
 
 COMMANDS = {
-    "objects": ("devigrasp.commands:objects", "list the object library"),
-    "scene": ("devigrasp.commands:scene", "build one scene and write overview, mask and depth PNGs"),
-    "perf": ("devigrasp.perf", "micro-benchmarks of the hot paths (medians) as JSON"),
-    "control-check": ("devigrasp.control_check", "whole-body controller scenarios in PyBullet"),
+    "objects": ("devigrasp.cli.commands:objects", "list the object library"),
+    "scene": ("devigrasp.cli.commands:scene", "build one scene and write overview, mask and depth PNGs"),
+    "perf": ("devigrasp.cli.perf", "micro-benchmarks of the hot paths (medians) as JSON"),
+    "control-check": ("devigrasp.cli.control_check", "whole-body controller scenarios in PyBullet"),
     "bench": ("devigrasp.bench.cli:bench", "run DeViGrasp-Bench episodes (resumable) and write the tables"),
     "report": ("devigrasp.bench.cli:report", "summary, tables and plots of a bench results folder"),
-    "train": ("devigrasp.train", "train the learned teacher (BC/DAgger + PPO) or student (DAgger)"),
-    "frames": ("devigrasp.record_frames", "record degraded camera frames with the true object pose (.npz)"),
+    "train": ("devigrasp.training.train", "train the learned teacher (BC/DAgger + PPO) or student (DAgger)"),
+    "frames": ("devigrasp.cli.frames", "record degraded camera frames with the true object pose (.npz)"),
 }
 
 
@@ -74,6 +74,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"devigrasp {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
-
-if __name__ == "__main__":
-    sys.exit(main())

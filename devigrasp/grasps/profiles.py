@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from . import robot as R
+from ..sim import robot as R
 
 # The task's open command (``task.gripper_open_angle``): tip aperture 0.03 + 0.067·g, g ∈ [0, 1].
 _G_APERTURE0 = 0.03

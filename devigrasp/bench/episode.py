@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .task import GraspTask, StepObservation, TaskConfig
+from ..task.grasp_task import GraspTask, StepObservation, TaskConfig
 
 _TASKS: dict[tuple, GraspTask] = {}
 
@@ -37,7 +37,7 @@ def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_vi
 
 
 def make_policy(name: str, checkpoint: str | None = None):
-    from .policies.classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
+    from ..policies.classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
 
     if name in CLASSICAL_ESTIMATORS:
         return ClassicalGraspPolicy(name)
@@ -53,13 +53,13 @@ def make_policy(name: str, checkpoint: str | None = None):
                 f"policy {name!r} needs the learning package (pip install -e '.[learn]') and a "
                 f"checkpoint: {exc}") from exc
         if name.startswith("teacher-"):
-            from .policies.estimated import EstimatedPosePolicy
+            from ..policies.estimated import EstimatedPosePolicy
 
             return EstimatedPosePolicy(lp.load_policy("teacher", checkpoint), name.partition("-")[2])
         policy = lp.load_policy(name, checkpoint)
         if getattr(policy, "needs_estimate", None):
             # the pointer student points at candidates placed at an estimated object pose
-            from .policies.estimated import EstimatedPosePolicy
+            from ..policies.estimated import EstimatedPosePolicy
 
             return EstimatedPosePolicy(policy, policy.needs_estimate, hold="always", name=policy.name)
         return policy
@@ -88,7 +88,7 @@ class EpisodeOutcome:
     @property
     def pose(self) -> dict:
         """The ``bench.pose.POSE_FIELDS`` of the episode."""
-        from .bench.pose import POSE_FIELDS
+        from .pose import POSE_FIELDS
 
         return {k: getattr(self, k) for k in POSE_FIELDS}
 
@@ -96,9 +96,9 @@ class EpisodeOutcome:
 def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None = None,
                      max_steps: int | None = None, recorder=None) -> EpisodeOutcome:
     """Reset ``task`` to episode ``seed`` and let ``policy`` drive it to the end."""
-    from .bench.pose import PoseErrorTracker
-    from .grasps import grasps_for
-    from .world.objects import object_com
+    from .pose import PoseErrorTracker
+    from ..grasps.candidates import grasps_for
+    from ..sim.objects import object_com
 
     t_start = time.perf_counter()
     obs: StepObservation = task.reset(seed, object_name=object_name)
@@ -142,7 +142,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
 
 def run_episode(spec):
     """The bench's episode function: ``EpisodeSpec`` → ``EpisodeResult``."""
-    from .bench.spec import EpisodeResult
+    from .spec import EpisodeResult
 
     task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps)
     policy = make_policy(spec.policy, spec.checkpoint)
@@ -177,7 +177,7 @@ class VideoRecorder:
     def add(self, task: GraspTask, obs: StepObservation, policy=None) -> None:
         import cv2
 
-        from .imaging import masked_depth_to_bgr
+        from ..sim.imaging import masked_depth_to_bgr
 
         w, h = self.size
         img = task.world.render_overview(w, h)

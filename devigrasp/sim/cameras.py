@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from ..robot import CameraMount
+from .robot import CameraMount
 
 
 @dataclass

@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pybullet as pb
 
-from .._pybullet import connect
-from ..robot import RobotDescription, load_robot_description
+from ._pybullet import connect
+from .robot import RobotDescription, load_robot_description
 from . import cameras as cams
 from .terrain import Terrain, TerrainConfig, terrain_config
 

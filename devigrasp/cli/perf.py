@@ -28,27 +28,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bench.perf import median_ms
+
 SUITES = {
-    "sim": "devigrasp.perf:sim_benchmarks",
+    "sim": "devigrasp.cli.perf:sim_benchmarks",
     "perception": "perception.bench:run_benchmarks",
-    "controller": "devigrasp.perf_controller:run_benchmarks",
+    "controller": "devigrasp.cli.perf_controller:run_benchmarks",
     "bench": "devigrasp.bench.perf:run_benchmarks",
-    "task": "devigrasp.perf:task_benchmarks",
+    "task": "devigrasp.cli.perf:task_benchmarks",
 }
 
 
-def median_ms(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls [ms]."""
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
-
-
 def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
-    from .world import World, WorldConfig
+    from ..sim import World, WorldConfig
 
     t0 = time.perf_counter()
     world = World(WorldConfig())
@@ -75,10 +67,10 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
 
 
 def task_benchmarks(steps: int = 40) -> dict[str, float]:
-    from .grasps import grasps_for
-    from .policies import ClassicalGraspPolicy
-    from .task import GraspTask, TaskConfig
-    from .world.objects import object_com
+    from ..grasps.candidates import grasps_for
+    from ..policies import ClassicalGraspPolicy
+    from ..task.grasp_task import GraspTask, TaskConfig
+    from ..sim.objects import object_com
 
     with GraspTask(TaskConfig(level="difficult", object="mug_classic_090")) as task:
         t0 = time.perf_counter()

@@ -131,7 +131,7 @@ def _goal_at(goals, t):
 
 
 def _world(sc: Scenario):
-    from .world import World, WorldConfig
+    from ..sim import World, WorldConfig
 
     return World(WorldConfig(terrain=sc.terrain, table_distance=80.0, table_landing_clearance=60.0,
                              object="box_cube_050", start_lateral=0.1, start_yaw=0.1))
@@ -156,7 +156,7 @@ def _attach_payload(world, mass: float) -> int:
 
 def run_scenario(sc: Scenario, seed: int = 0, record: bool = False) -> dict:
     """Run one scenario with one seed; returns its figures (and the tracks if ``record``)."""
-    from .bridge import ControlBridge
+    from ..sim.bridge import ControlBridge
 
     world = _world(sc)
     try:

@@ -48,9 +48,9 @@ from controllers.command import gripper_torque
 from controllers.model import matrix_to_rpy, rpy_to_matrix
 from perception import LEVELS, Degrader, get_level
 
-from .bridge import ControlBridge
-from .world import World, WorldConfig
-from .world.cameras import CameraImage, matrix_from_quaternion
+from ..sim.bridge import ControlBridge
+from ..sim import World, WorldConfig
+from ..sim.cameras import CameraImage, matrix_from_quaternion
 
 ACTION_SCALE = np.array([0.02, 0.02, 0.02, 0.06, 0.06, 0.06, 1.0, 0.22, 0.6])
 """Physical bound of each command entry (DESIGN §3): [m, m, m, rad, rad, rad, -, m/s, rad/s]."""
@@ -374,7 +374,7 @@ def object_model(spec):
     """The ``perception.ObjectModel`` of an object spec (built once per process)."""
     from perception.pose import ObjectModel
 
-    from .world.objects import object_mesh
+    from ..sim.objects import object_mesh
 
     key = (spec.name, str(spec.source_path), tuple(spec.size))
     model = _MODELS.get(key)
@@ -383,11 +383,3 @@ def object_model(spec):
         model = ObjectModel.from_mesh(mesh.vertices, mesh.faces, name=spec.name)
         _MODELS[key] = model
     return model
-
-
-def run_episode(spec):
-    """The benchmark's episode function (``devigrasp bench`` calls it by this import path):
-    ``devigrasp.bench.spec.EpisodeSpec`` → ``EpisodeResult``. See ``devigrasp.episode``."""
-    from .episode import run_episode as _run
-
-    return _run(spec)

@@ -65,7 +65,7 @@ class FrameRecorder:
             return
         name = obs.object_name
         if name not in self.sizes:
-            from .world.objects import object_mesh
+            from ..sim.objects import object_mesh
 
             mesh = object_mesh(task.object_spec)
             self.meshes[name] = (np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces))
@@ -101,7 +101,7 @@ def episode_seed(seed: int, name: str, episode: int) -> int:
 def resolve_objects(objects: str, per_category: int | None) -> list[str]:
     """Object names from ``seen``/``unseen`` (the first ``per_category`` of each category, in
     library order) or a comma-separated list of names or object files."""
-    from .world.objects import CATEGORIES, SPLITS, object_library, resolve_object
+    from ..sim.objects import CATEGORIES, SPLITS, object_library, resolve_object
 
     if objects in SPLITS:
         n = 1 if per_category is None else per_category
@@ -163,8 +163,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> tuple[list[str], list[str]]:
-    from .policies.classical import CLASSICAL_ESTIMATORS
-    from .world.terrain import TERRAINS
+    from ..policies.classical import CLASSICAL_ESTIMATORS
+    from ..sim.terrain import TERRAINS
 
     levels = parse_levels(args.levels)
     names = resolve_objects(args.objects, args.per_category)
@@ -190,7 +190,7 @@ def record(args: argparse.Namespace):
 
     from perception.frameset import FrameSet
 
-    from .episode import get_task, make_policy, run_task_episode
+    from ..bench.episode import get_task, make_policy, run_task_episode
 
     levels, names = _check(args)
     recorder = FrameRecorder(args.every, args.max_frames_per_episode)

@@ -1,0 +1,1 @@
+"""Training the learned policies on simulator rollouts (``devigrasp train``)."""
