@@ -11,7 +11,9 @@ import pytest
 
 from devigrasp.bench.episode import get_task
 from devigrasp.grasps.candidates import grasps_for
-from devigrasp.policies.classical import ClassicalGraspPolicy, _box_model, _equivalent_yaws
+from devigrasp.policies.classical import ClassicalGraspPolicy
+from devigrasp.policies.classical.geometry import equivalent_yaws
+from devigrasp.policies.classical.target import box_model
 from devigrasp.sim.objects import object_com
 from perception import ObjectModel, pose_error
 
@@ -50,11 +52,11 @@ def test_jittered_views_average_to_centimetres():
 
 @pytest.mark.parametrize("symmetry, n", [("none", 1), ("180", 2), ("90", 4), ("free", 2)])
 def test_candidates_are_scored_at_every_equivalent_yaw(symmetry, n):
-    yaws = _equivalent_yaws(symmetry)
+    yaws = equivalent_yaws(symmetry)
     assert len(yaws) == n and len({round(math.cos(y), 6) + 2 * round(math.sin(y), 6) for y in yaws}) == n
 
 
 def test_an_object_known_only_by_its_size_is_fitted_as_its_box():
-    model = _box_model((0.12, 0.05, 0.04))
+    model = box_model((0.12, 0.05, 0.04))
     assert model.symmetry == "180"
     np.testing.assert_allclose(model.size, [0.12, 0.05, 0.04], atol=1e-9)

@@ -112,3 +112,11 @@ def test_lab_category_lift_rate(category):
     names = [s.name for s in O.object_library() if s.category == category]
     rate = summarize(run_study(names, 6))["overall"]["rate"]
     assert rate >= 0.75, f"{category}: {rate:.0%}"
+
+
+def test_lab_scores_candidates_with_the_classical_policy_weights():
+    from devigrasp.grasps.lab import LabConfig
+    from devigrasp.policies.classical import ClassicalConfig
+
+    pc = ClassicalConfig()
+    assert LabConfig().score_weights == (pc.w_quality, pc.w_top, pc.w_clear, pc.w_near)

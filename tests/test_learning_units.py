@@ -842,7 +842,7 @@ def test_pointer_rpy_delta_is_the_classical_policys():
     ``ACTION_SCALE``, and ``rpy_matrix`` of ``controllers.model.rpy_to_matrix``: they must agree
     (the rotations at gimbal lock included)."""
     from controllers.model import rpy_to_matrix
-    from devigrasp.policies.classical import _rpy_delta
+    from devigrasp.policies.classical.geometry import rpy_delta as _rpy_delta
     from devigrasp.task.grasp_task import ACTION_SCALE
     from learning.features import COMMAND_SCALE, rpy_delta, rpy_matrix
 

@@ -204,14 +204,14 @@ def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_c
         assert pol.phase == Phase.GRASP, (k, pol.log[-1])
         pol.act(stuck)
     assert pol.phase == Phase.RETREAT and "blocked short of the grasp" in pol.log[-1]
-    assert (plan[4], plan[5]) in pol._excluded
+    assert (plan[4], plan[5]) in pol.planner.excluded
 
     n = len(pol.grasps.widths)
-    pol._excluded = {(i, y) for i in range(n) for y in (0.0, np.pi)}
+    pol.planner.excluded = {(i, y) for i in range(n) for y in (0.0, np.pi)}
     pol._unreachable, pol.phase, pol._counter = 1, Phase.ALIGN, pol.cfg.max_align_steps
     pol.act(obs)
     assert pol.phase == Phase.PREGRASP and "only failed candidates reach" in pol.log[-2], pol.log[-3:]
-    assert not pol._excluded
+    assert not pol.planner.excluded
 
 
 def test_the_retreat_carries_on_without_the_target_and_align_then_waits(task):
@@ -252,14 +252,14 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     obs = _drive_to_pregrasp(task, pol, obs)
     mine = pol._plan[4]
     others = [i for i in range(len(grasps.widths)) if i != mine
-              and pol._plan_grasp(obs, pol.object_world, only=(i, 0.0)) is not None]
+              and pol.planner.plan(obs, pol.object_world, only=(i, 0.0)) is not None]
     assert others, "a cube has more than one reachable top grasp"
     assert pol.adopt(obs, others[0]) and pol._plan[4] == others[0] and "adopted" in pol.log[-1]
     pol.act(obs)
     assert pol.grasp_aim[0] == others[0]
     k, T_pre, T_grasp = pol.grasp_targets                      # both stages' targets of the plan
     assert k == others[0] and T_pre is pol.grasp_aim[1] and T_grasp is pol._plan[1]
-    pol._excluded.add((mine, 0.0))
+    pol.planner.excluded.add((mine, 0.0))
     assert not pol.adopt(obs, mine) and pol._plan[4] == others[0]
     thm = ClassicalGraspPolicy("thm")
     thm.reset(obs, grasps, task.object_spec.size)
@@ -322,33 +322,33 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     u = pol.act(held)
     assert pol.phase == Phase.LIFT and "in the jaws in" in pol.log[-1]
     anchor, target = pol.lift_aim                                 # a lift head's labels
-    assert anchor is pol._plan[1] and target is pol.hand_target is pol._lift_path[0]
+    assert anchor is pol._plan[1] and target is pol.hand_target is pol.lift.path[0]
     assert u[6] == -0.5, "the jaws stay closed, squeezing 2 N·m"
-    first = pol._lift_path[0]
+    first = pol.lift.path[0]
     assert np.allclose(first[:2, 3], hand[:2, 3], atol=1e-6) and first[2, 3] > hand[2, 3], "straight up from the hand"
     # a goal already up the path (a learner lifted faster): the labelling expert's waypoint
     # follows it (ClassicalConfig.follow_goal); the classical policy itself stays on its own
-    assert len(pol._lift_path) > 2 and pol._lift_index == 0
+    assert len(pol.lift.path) > 2 and pol.lift.index == 0
     goal = held.ee_goal.copy()
-    T_goal = np.linalg.inv(held.arm_base_world) @ pol._lift_path[-2]
+    T_goal = np.linalg.inv(held.arm_base_world) @ pol.lift.path[-2]
     goal[:3] = T_goal[:3, 3]
     goal[3:] = matrix_to_rpy(T_goal[:3, :3])
     pol.act(replace(held, ee_goal=goal))
-    assert pol._lift_index >= len(pol._lift_path) - 2
+    assert pol.lift.index >= len(pol.lift.path) - 2
     own = ClassicalGraspPolicy("oracle")
     own.reset(obs, grasps, task.object_spec.size)
-    own.phase, own._plan, own._lift_index = Phase.LIFT, pol._plan, 0
-    own._lift_path = pol._lift_path
+    own.phase, own._plan, own.lift.index = Phase.LIFT, pol._plan, 0
+    own.lift.path = pol.lift.path
     own.act(replace(held, ee_goal=goal))
-    assert own._lift_index <= 1
+    assert own.lift.index <= 1
     # lift labels with a lookahead name the waypoint k past the one moved toward, the last at most
     ahead = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True, lift_label_lookahead=3))
     ahead.reset(obs, grasps, task.object_spec.size)
-    path = pol._lift_path
-    ahead.phase, ahead._plan, ahead._lift_path, ahead._aim = Phase.LIFT, pol._plan, path, path[0]
-    ahead._lift_index = 0
+    path = pol.lift.path
+    ahead.phase, ahead._plan, ahead.lift.path, ahead._aim = Phase.LIFT, pol._plan, path, path[0]
+    ahead.lift.index = 0
     assert ahead.lift_aim[1] is path[min(3, len(path) - 1)] and ahead.lift_aim[0] is pol._plan[1]
-    ahead._lift_index = len(path) - 2
+    ahead.lift.index = len(path) - 2
     assert ahead.lift_aim[1] is path[-1]
 
 
@@ -383,22 +383,22 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     q_pinch = math.asin(0.25 * width / 0.1)
     pol.act(replace(obs, gripper_holding=True, gripper_q=-q_pinch))
     assert pol.phase == Phase.RETREAT and "pinched" in pol.log[-1]
-    assert (plan[4], plan[5]) in pol._excluded
+    assert (plan[4], plan[5]) in pol.planner.excluded
     # CLOSE, jaws stopped at the width: lift
-    pol._excluded.clear()
+    pol.planner.excluded.clear()
     pol.phase, pol._counter, pol._plan = Phase.CLOSE, 0, plan
     q_full = math.asin(0.95 * width / 0.1)
     u = pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))
     assert pol.phase == Phase.LIFT and u[6] == -0.5             # 2 N·m of the 4 N·m bound
-    category, pol._category = pol._category, "mug"              # a mug's rim: 3 N·m
+    category, pol.planner.category = pol.planner.category, "mug"              # a mug's rim: 3 N·m
     assert pol.act(replace(obs, gripper_holding=True, gripper_q=-q_full))[6] == -0.75
-    pol._category = category
+    pol.planner.category = category
     # LIFT, jaws fully closed for drop_steps: dropped
     for _ in range(pol.cfg.drop_steps):
         assert pol.phase == Phase.LIFT
         u = pol.act(replace(obs, gripper_holding=False, gripper_q=-0.005))
     assert pol.phase == Phase.RETREAT and pol.drops == 1 and "dropped in lift" in pol.log[-1]
-    assert (plan[4], plan[5]) in pol._excluded
+    assert (plan[4], plan[5]) in pol.planner.excluded
     assert denormalize_action(u)[6] > 0, "the jaws open"
     # and it plans again, with another candidate
     for _ in range(40):

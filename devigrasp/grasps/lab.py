@@ -79,6 +79,9 @@ class LabConfig:
     overrides: tuple = ()
     """(field, value) pairs applied to every trial's profile (the sweeps)."""
     max_candidates: int = 64
+    score_weights: tuple = (0.3, 0.4, 0.2, 0.1)
+    """Candidate score weights of quality, top-down, clearance and nearness: the classical
+    policy's (``ClassicalConfig.w_quality`` …; a test holds them equal)."""
     jaw_spinning_friction: float | None = None
     """Override the jaws' spinning friction (World: 0.002) for a physics study; None keeps it."""
 
@@ -134,10 +137,7 @@ class GraspLab:
         self.world = World(WorldConfig())
         self.ik = DLSArmIK(ArmKinematics(self.world.robot.urdf_path), lam=0.05)
         self.q_home = np.array([self.world.robot.arm_home[j] for j in self.world.robot.arm_joints])
-        from ..policies.classical import ClassicalConfig
-
-        pc = ClassicalConfig()
-        self.weights = (pc.w_quality, pc.w_top, pc.w_clear, pc.w_near)
+        self.weights = self.cfg.score_weights
         self._grasps: dict[str, object] = {}
 
     def close(self) -> None:
