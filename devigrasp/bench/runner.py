@@ -105,12 +105,9 @@ def shipped_checkpoint(policy: str) -> Path | None:
 DEFAULT_CHECKPOINTS = {"teacher": "teacher_pointer_lift_ppo", "student": "student_pointer",
                        "student-ga-tma": "student_pointer", "student-tma": "student"}
 """The shipped checkpoint a learned policy runs without ``--checkpoint``, where it is not the
-one named after the policy: the best measured of its kind (``assets/models/README.md``). At
-level none, seeds 0–11, kernels pinned: the paper-head ``teacher.pt`` 0 %,
-``teacher_pointer_lift.pt`` 53.3 %, ``teacher_pointer_lift_ppo.pt`` (the same after PPO on its
-decisions) 67.5 %. At level difficult, seeds 0–2: the paper-head ``student.pt`` 0 %, the
-pointer student ``student_pointer.pt`` 63.3 % (classical thm 76.7 %). The names of the
-variants they hold (``student-ga-tma``, ``student-tma``) run them too."""
+one named after the policy: the best measured of its kind (``assets/models/README.md`` has
+the measurements). The names of the variants they hold (``student-ga-tma``,
+``student-tma``) run them too."""
 
 
 def default_checkpoint(policy: str) -> Path | None:

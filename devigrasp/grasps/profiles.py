@@ -1,6 +1,6 @@
 """How the Z1 executes a grasp candidate, per object category and width (measured).
 
-A candidate (``devigrasp.grasps``) says *where* the two contacts are. A ``GraspProfile`` says
+A candidate (``devigrasp.grasps.candidates``) says *where* the two contacts are. A ``GraspProfile`` says
 how the one-moving-jaw Z1 is placed and driven to realise it:
 
 - ``pinch_x``: where along the jaws the contact midpoint sits, in the ``gripperStator`` frame
@@ -19,8 +19,8 @@ how the one-moving-jaw Z1 is placed and driven to realise it:
 a ``category``) pinched ``width`` wide. ``GraspProfile.grasp_point_pose`` turns a candidate's
 pinch frame into the ``grasp_point`` (end-effector) pose that realises it with this profile.
 
-The values and the measurements behind them are in ``PROFILES`` (fixed-base grasp lab,
-``python -m devigrasp.grasplab``).
+The values are in ``PROFILES``, measured in the fixed-base grasp lab (``python -m
+devigrasp.grasps.lab``; the trials behind them: ``docs/results/grasp-and-world-defaults.md``).
 """
 
 from __future__ import annotations
@@ -175,51 +175,33 @@ def baseline_for(spec, width: float) -> GraspProfile:
 
 
 PROFILES: dict[str, GraspProfile] = {
-    # Lab, 4 trials per object unless said, `python -m devigrasp.grasplab`; before = BASELINE.
     "ball": GraspProfile(
         pinch_x=0.142, fixed_jaw_clearance=0.003, name="ball",
-        # golf/050/orange, 4 each: clearance 8 mm 6/12 (the jaw pressed the ball into the table
-        # before the fixed pad touched it; lifting dragged it to the fixed tip and out), 3 mm
-        # 9/12, 2 mm and 4 mm at pinch_x 0.137/0.142/0.146 12/12 each; 0 mm knocked 12/12 over
-        # on the way down. 0.149 (centre at the very tip) 6/12: it slides off the pad's end.
+        # 3 mm: a wider gap presses the ball into the table before the fixed pad touches it
     ),
     "box": GraspProfile(
         pinch_x=0.145, fixed_jaw_clearance=0.003, edge_rule=True, min_pinch_x=0.145,
         approach_tilt=0.0, tilt_weight=0.3, name="box",
-        # 50 mm cube by pinch depth (object top above the midpoint), 8 each: 5-12 mm 2/8,
-        # 10-17 mm 4/8, 15-22 mm 2/8 (the jaw tip lands on the top face and presses the box
-        # into the table), 20-27 mm 7/8, 20-40 mm 9/10; 60 mm box: 25-32 mm 7/8. Sliding the
-        # pinch deeper instead (pinch_x down to 0.125) failed 4/8: keep 0.145 and rank by the
-        # edge rule (max_top_x). Tilted approaches (down < 0.9) closed on nothing: prefer
-        # vertical. 0.149: 4/10; 0.135: 8/10 with 43° in-hand rotation (0.140-0.145: 24-27°).
+        # the edge rule keeps the closing jaw's tip off the top face; tilted approaches close on nothing
     ),
     "bottle": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.008, name="bottle",
-        # water/soda/wine/oval: caps pinched 4-5 mm below their top slipped off (7/16 at
-        # clearance 3 mm); candidates pinched >= 8 mm below the top first: 11/16 (>= 12 mm:
-        # 11/16, fewer reachable). Spinning friction 0.05 on the jaws did not help (1/8).
+        # a cap pinched just below its top slips off
     ),
     "bowl": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, name="bowl",
-        # soup/deep 8/8 at 3 mm and 5 mm (baseline 8 mm: 35/42 over all 7 bowls, 3 knocked).
+        # the rim, pinched 3 mm off the fixed jaw
     ),
     "mug": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, close_torque=3.0, name="mug",
-        # classic/paper 6/8 at 3 mm, both failures unreachable from 0.42 m (baseline 24/36,
-        # all 12 failures unreachable). Task (flat, seeds 0-11): the 3-5 mm rim pinch rotated
-        # out of the jaws in the lift's swing at 2 N·m (oracle 7/11 mugs of seeds 0-8); at
-        # 3.5 N·m oracle 13/15 and thm 11/15, every failure a drop in the lift or hold, 3 of
-        # them held at 2 N·m. The 8 episodes one of 2 or 3.5 N·m dropped: 2.5 N·m 3/7, 3 N·m
-        # 8/8; over the 15 mugs of seeds 0-11 at 3 N·m: oracle 14/15, thm 13/15
-        # (docs/results/bench-2026-12-17-s10).
+        # 3 N·m: at 2 N·m the rim pinch turns out of the jaws in the lift's swing
     ),
     "tool": GraspProfile(
         pinch_x=R.GRASP_X, fixed_jaw_clearance=0.003, min_pinch_depth=0.006, name="tool",
-        # brush/hammer/flashlight/screwdriver at 3 mm: pinch_x 0.142 7/16, 0.135 10/16; the
-        # failures pinch the hammer head or the brush at its top edge (depth 0-1 mm).
+        # a pinch on the head's or the brush's top edge slips
     ),
 }
-"""Per category; see each entry's comment for the measurements."""
+"""Per category, as measured in the grasp lab (``docs/results/grasp-and-world-defaults.md``)."""
 
 
 def profile_for(spec, width: float) -> GraspProfile:

@@ -37,9 +37,8 @@ not depend on who drives (its DAgger rollouts record them while the expert drive
 first estimate its visual memory still sees every step (``observe``).
 
 The teacher runs with ``hold_open``: its jaws stay as open as at the pre-grasp until its close
-rule shuts them. Its own command closes them gradually on the way in, and on an estimate a
-centimetre off that landed a jaw on a ball's top (seed 0, level difficult: 1 of 10 episodes
-without it, 3 of 10 with it).
+rule shuts them. Its own command closes them gradually on the way in, which on an estimate a
+centimetre off lands a jaw on a small object's top.
 """
 
 from __future__ import annotations

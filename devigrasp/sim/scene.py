@@ -50,13 +50,9 @@ class WorldConfig:
     control_dt: float = 0.01
     substeps: int = 5
     solver_iterations: int = 40
-    """PyBullet's ``numSolverIterations``. 20 passed every locomotion and fixed-base grasp case
-    (ROBOT-NOTES), but a jaw closing with 4 N·m on a bottle's 2–3 cm neck sank 1–2 cm into its
-    hull (aperture 0.06 rad where 0.3 holds it) and the contact flung the bottle on the lift;
-    at 40 it does not. Oracle, 33 episodes: 23 → 25 (bottles 1/5 → 3/5). With the 2 N·m grip of
-    2026-12-14, the 30 benchmark episodes: 20 → 24/30 (balls slip again), 30 → 27, 40 → 28.
-    On a quiet machine a walking step's physics costs the same at 20 and 40 (9.4 vs 9.5 ms):
-    the solver converges early there."""
+    """PyBullet's ``numSolverIterations``: at 20 a jaw closing on a bottle's thin neck sinks
+    into its hull and the contact flings the bottle on the lift; at 40 it holds, at the same
+    cost per walking step (the solver converges early there)."""
     table_size: tuple[float, float] = (0.6, 1.0)
     """Table top (depth along x, width along y)."""
     table_base_height: float = 0.25

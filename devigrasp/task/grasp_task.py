@@ -20,8 +20,7 @@ to [-1, 1] (``ACTION_SCALE`` maps it back):
 Success (DESIGN §4): the object is more than 0.35 m above its initial height, the
 end-effector (``grasp_point``) within 0.1 m of it, for 25 consecutive steps. "Of it" is the
 distance to the object's collision geometry (``World.distance_to_object``), not to its
-bounding-box centre: a 25 cm bottle held by its neck has its centre 11 cm from the hand, and
-until 2026-12-14 such an episode, the bottle 0.43 m up for 70 steps, counted as a timeout.
+bounding-box centre: a 25 cm bottle held by its neck has its centre 11 cm from the hand.
 Failure ends with a recorded reason: ``timeout`` (150 steps), ``tilt`` (|roll| or |pitch|
 > 0.8 rad), ``trunk_low`` (trunk under 0.25 m above the terrain under the hips),
 ``object_fell`` (object more than 0.1 m below the table top), ``controller`` (20 failed
