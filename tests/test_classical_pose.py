@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from devigrasp.bench.episode import get_task
-from devigrasp.grasps.candidates import grasps_for
+from devigrasp.grasps import grasps_for
 from devigrasp.policies.classical import ClassicalGraspPolicy
 from devigrasp.policies.classical.geometry import equivalent_yaws
 from devigrasp.policies.classical.target import box_model

@@ -11,7 +11,7 @@ import pytest
 
 from devigrasp.grasps import profiles as GP
 from devigrasp.sim import robot as R
-from devigrasp.grasps.candidates import grasp_point_pose
+from devigrasp.grasps import grasp_point_pose
 from devigrasp.sim import objects as O
 
 

@@ -16,7 +16,10 @@ import pybullet
 import pytest
 import trimesh
 
+from devigrasp.grasps import cache as GC
 from devigrasp.grasps import candidates as G
+from devigrasp.grasps import cli as GCLI
+from devigrasp.grasps import grasp_set as GS
 from devigrasp.sim import robot as R
 from devigrasp.sim._pybullet import connect
 from devigrasp.sim import objects as O
@@ -66,14 +69,14 @@ def test_conventions_stator_and_grasp_point():
     T[:3, :3] = Rotation.random(random_state=4).as_matrix()
     T[:3, 3] = rng.normal(size=3)
     w = 0.033
-    S = G.stator_pose(T, w)
-    fixed, moving = G.grasp_contacts(T, w)
+    S = GS.stator_pose(T, w)
+    fixed, moving = GS.grasp_contacts(T, w)
     # The fixed pad centre (GRASP_X, 0, FIXED_PAD_Z) lands on the fixed contact.
     np.testing.assert_allclose(S[:3, :3] @ [R.GRASP_X, 0, R.FIXED_PAD_Z] + S[:3, 3], fixed, atol=1e-12)
     np.testing.assert_allclose(S[:3, :3] @ R.RobotDescription.grasp_point_for_width(w) + S[:3, 3], T[:3, 3], atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(moving - fixed), w)
     # grasp_point sits in the stator at grasp_point_for_width(0.04).
-    gp = G.grasp_point_pose(T, w)
+    gp = GS.grasp_point_pose(T, w)
     np.testing.assert_allclose(S[:3, :3] @ R.RobotDescription.grasp_point_for_width(0.04) + S[:3, 3], gp[:3, 3], atol=1e-12)
     np.testing.assert_allclose(gp[:3, :3], T[:3, :3])
 
@@ -117,7 +120,7 @@ def _robot_gripper_client(robot_description):
         pybullet.resetJointState(rid, joints[name], q, physicsClientId=c)
     bp, bq = pybullet.getBasePositionAndOrientation(rid, physicsClientId=c)
     st = pybullet.getLinkState(rid, names[R.GRIPPER_STATOR_LINK], computeForwardKinematics=True, physicsClientId=c)
-    T_w_b, T_w_s = G.pose_matrix(bp, bq), G.pose_matrix(st[4], st[5])
+    T_w_b, T_w_s = GS.pose_matrix(bp, bq), GS.pose_matrix(st[4], st[5])
     links = [names[k] for k in (R.WRIST_LINK, R.GRIPPER_STATOR_LINK, R.GRIPPER_MOVER_LINK)]
     return c, rid, links, joints[R.GRIPPER_JOINT], np.linalg.inv(T_w_b) @ T_w_s
 
@@ -137,7 +140,7 @@ def test_gripper_clear_of_object_and_table_rechecked_with_full_robot(sampled, sh
         plane = pybullet.createMultiBody(0, pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=c),
                                          physicsClientId=c)
         for T, w, q, px in zip(gs.poses, gs.widths, gs.openings(), gs.pinch_x):
-            S = G.stator_pose(T, w, px)  # at the pinch position the sampler checked
+            S = GS.stator_pose(T, w, px)  # at the pinch position the sampler checked
             S[:3, 3] -= p.jaw_clearance * T[:3, 2]  # the fixed pad just off its contact, as documented
             B = S @ np.linalg.inv(T_b_s)
             pybullet.resetBasePositionAndOrientation(rid, B[:3, 3].tolist(), G._quat(B[:3, :3]), physicsClientId=c)
@@ -173,14 +176,14 @@ def test_diverse_not_near_copies(sampled):
 
 def test_transformed_and_npz_round_trip(sampled, tmp_path):
     _, gs = sampled["cylinder"]
-    T = G.pose_matrix([0.4, -0.1, 0.7], [0, 0, math.sin(0.3), math.cos(0.3)])
+    T = GS.pose_matrix([0.4, -0.1, 0.7], [0, 0, math.sin(0.3), math.cos(0.3)])
     moved = gs.transformed(T, frame="world")
     assert moved.frame == "world"
     np.testing.assert_allclose(moved.poses, T @ gs.poses)
     np.testing.assert_allclose(moved.approach, moved.poses[:, :3, 0])
     np.testing.assert_allclose(moved.contacts()[0], (gs.contacts()[0] @ T[:3, :3].T) + T[:3, 3], atol=1e-12)
     path = gs.to_npz(tmp_path / "c.npz")
-    back = G.GraspSet.from_npz(path)
+    back = GS.GraspSet.from_npz(path)
     np.testing.assert_array_equal(back.poses, gs.poses)
     np.testing.assert_array_equal(back.widths, gs.widths)
     assert back.object_name == gs.object_name and back.params == gs.params
@@ -192,18 +195,18 @@ def test_shipped_library_files_load_and_match_recipes(monkeypatch):
     def no_sampling(*a, **k):
         raise AssertionError("grasps_for sampled although a shipped file matches")
 
-    monkeypatch.setattr(G, "sample_grasps", no_sampling)
+    monkeypatch.setattr(GC, "sample_grasps", no_sampling)
     counts = {}
     for spec in O.object_library():
-        path = G.shipped_path(spec)
+        path = GC.shipped_path(spec)
         assert path.is_file(), f"missing {path}: run python -m devigrasp.grasps --all"
-        gs = G.GraspSet.from_npz(path)
+        gs = GS.GraspSet.from_npz(path)
         assert gs.params["object_key"] == G.object_key(spec), f"{spec.name}: stale shipped grasps"
         assert gs.params["key"] == G.cache_key(spec)
         assert gs.params["sampler_version"] == G.SAMPLER_VERSION
         counts[spec.category] = counts.get(spec.category, 0) + len(gs)
         if len(gs):
-            assert len(G.grasps_for(spec, n=8)) == min(8, len(gs))
+            assert len(GC.grasps_for(spec, n=8)) == min(8, len(gs))
             assert (gs.approach[:, 2] <= 1e-9).all()
             R3 = gs.poses[:, :3, :3]
             err = np.abs(np.einsum("nji,njk->nik", R3, R3) - np.eye(3)).max(axis=(1, 2))
@@ -216,7 +219,7 @@ def test_stale_recipe_regenerates_into_cache(private_cache):
     changed = dataclasses.replace(spec, recipe={**spec.recipe, "params": {"extents": [0.05, 0.05, 0.051]}})
     assert G.cache_key(changed) != G.cache_key(spec)
     with pytest.warns(UserWarning, match="stale"):
-        gs = G.grasps_for(changed, n=4)
+        gs = GC.grasps_for(changed, n=4)
     assert len(gs) == 4 and gs.params["key"] == G.cache_key(changed)
     assert list(O.cache_dir("grasps").glob("box_cube_050-*.npz"))
 
@@ -225,39 +228,39 @@ def test_user_stl_computed_once_into_cache(private_cache, tmp_path, monkeypatch)
     mesh = trimesh.creation.box(extents=(0.03, 0.05, 0.04))
     path = tmp_path / "my_block.stl"
     mesh.export(path)
-    gs = G.grasps_for(str(path), n=6)
+    gs = GC.grasps_for(str(path), n=6)
     assert len(gs) == 6 and gs.object_name == "my_block"
     assert list(O.cache_dir("grasps").glob("my_block-*.npz"))
-    monkeypatch.setattr(G, "sample_grasps", lambda *a, **k: pytest.fail("sampled twice"))
-    again = G.grasps_for(str(path), n=6)
+    monkeypatch.setattr(GC, "sample_grasps", lambda *a, **k: pytest.fail("sampled twice"))
+    again = GC.grasps_for(str(path), n=6)
     np.testing.assert_array_equal(again.poses, gs.poses)
 
 
 def test_infeasible_mesh_raises_with_stats():
     big = trimesh.creation.icosphere(subdivisions=2, radius=0.06)  # 120 mm: wider than the aperture
     big.apply_translation([0, 0, 0.06])
-    with pytest.raises(G.NoGraspFound, match="no feasible grasp") as info:
+    with pytest.raises(GS.NoGraspFound, match="no feasible grasp") as info:
         G.sample_grasps(big, n=8, **FAST)
     assert info.value.stats["antipodal_pairs"] == 0
 
 
 def test_few_grasps_warn():
-    with pytest.warns(G.FewGraspsWarning):
+    with pytest.warns(GS.FewGraspsWarning):
         gs = G.sample_grasps(_box_mesh(), n=50, seed=0, surface_points=40, rotations=2, max_checks=30)
     assert 0 < len(gs) < 50
 
 
 def test_params_validated():
-    with pytest.raises(G.GraspError, match="max_width"):
+    with pytest.raises(GS.GraspError, match="max_width"):
         G.GraspParams(max_width=0.2)
-    with pytest.raises(G.GraspError, match="valid sampler settings"):
+    with pytest.raises(GS.GraspError, match="valid sampler settings"):
         G.sample_grasps(_box_mesh(), n=4, frictoin=0.4)
 
 
 def test_cli_writes_file_and_plot(tmp_path, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rc = G.main(["--object", "ball_golf_043", "--n", "6", "--out", str(tmp_path), "--plot", str(tmp_path),
+        rc = GCLI.main(["--object", "ball_golf_043", "--n", "6", "--out", str(tmp_path), "--plot", str(tmp_path),
                      "--no-progress"])
     assert rc == 0
     assert (tmp_path / "ball_golf_043.npz").is_file() and (tmp_path / "ball_golf_043.png").stat().st_size > 5000
@@ -266,12 +269,12 @@ def test_cli_writes_file_and_plot(tmp_path, capsys):
 
 
 def test_pinch_x_moves_the_stator_and_grasp_point_along_the_approach():
-    T = G.pose_matrix([0.1, 0.2, 0.3], [0, 0, math.sin(0.4), math.cos(0.4)])
+    T = GS.pose_matrix([0.1, 0.2, 0.3], [0, 0, math.sin(0.4), math.cos(0.4)])
     w, dx = 0.03, 0.01
-    np.testing.assert_allclose(G.stator_pose(T, w, R.GRASP_X), G.stator_pose(T, w))
-    np.testing.assert_allclose(G.stator_pose(T, w, R.GRASP_X + dx)[:3, 3], G.stator_pose(T, w)[:3, 3] - dx * T[:3, 0])
-    np.testing.assert_allclose(G.grasp_point_pose(T, w, R.GRASP_X + dx)[:3, 3],
-                               G.grasp_point_pose(T, w)[:3, 3] - dx * T[:3, 0])
+    np.testing.assert_allclose(GS.stator_pose(T, w, R.GRASP_X), GS.stator_pose(T, w))
+    np.testing.assert_allclose(GS.stator_pose(T, w, R.GRASP_X + dx)[:3, 3], GS.stator_pose(T, w)[:3, 3] - dx * T[:3, 0])
+    np.testing.assert_allclose(GS.grasp_point_pose(T, w, R.GRASP_X + dx)[:3, 3],
+                               GS.grasp_point_pose(T, w)[:3, 3] - dx * T[:3, 0])
 
 
 def test_shipped_sets_hold_the_profiles_feasible_grasps():
@@ -281,7 +284,7 @@ def test_shipped_sets_hold_the_profiles_feasible_grasps():
 
     for name in ("box_tea_120", "box_cracker_180", "box_soap_095", "tool_marker_140"):
         spec = O.resolve_object(name)
-        gs = G.GraspSet.from_npz(G.shipped_path(spec))
+        gs = GS.GraspSet.from_npz(GC.shipped_path(spec))
         assert len(gs) > 0, name
         rule = [GP.profile_for(spec, w).pinch_x_for(T, w, spec.size) for T, w in zip(gs.poses, gs.widths)]
         np.testing.assert_allclose(gs.pinch_x, [px for px, _ in rule])

@@ -61,7 +61,7 @@ def test_bad_actions_and_levels_are_rejected(task):
 
 def test_short_seeded_episode_is_bit_for_bit_reproducible(task):
     from devigrasp.policies import ClassicalGraspPolicy
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
 
     def roll(seed):
         obs = task.reset(seed)
@@ -86,7 +86,7 @@ def test_lost_target_makes_the_policy_stop(task):
     """After a few steps with the target in view, every view goes blank: within the estimate's
     age limit the policy stops the base, and the hand only holds its ready pose (turned to look
     where the target was last seen) instead of walking on toward a stale goal."""
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -121,7 +121,7 @@ def test_target_lost_over_the_object_holds_then_backs_off_to_look(task):
     estimate: a real loss): the hand first stands still, then goes back to the pose that looks
     at the last estimate (never toward the grasp), the base never moves and the gripper stays
     open; the plan restarts at the pre-grasp."""
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from devigrasp.task.grasp_task import denormalize_action
 
@@ -154,7 +154,7 @@ def test_target_hidden_by_the_hand_is_held_then_counts_as_lost(task):
     """In the pre-grasp the jaws fill both views (no mask, every depth 5 cm from the camera):
     the target is hidden, not gone, so the hand keeps on with the held estimate past
     ``max_estimate_age``, up to ``occluded_max_age``; then the usual stop and wait."""
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -185,7 +185,7 @@ def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_c
     re-approach, they are tried again rather than re-approaching to the timeout."""
     from dataclasses import replace
 
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from controllers.model import matrix_to_rpy
 
@@ -217,7 +217,7 @@ def test_a_hand_that_stops_short_of_the_grasp_is_blocked_and_failed_candidates_c
 def test_the_retreat_carries_on_without_the_target_and_align_then_waits(task):
     """A retreat backs off to a fixed pose: losing the target there does not stop it; the
     ALIGN after it waits for the target as usual."""
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(5)
@@ -241,7 +241,7 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     """DAgger's hook for a pointer-head learner: the oracle switches its pre-grasp to the
     learner's candidate when that one is reachable, and refuses outside the pre-grasp, for
     an excluded candidate, and for an estimator-driven policy."""
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
 
     obs = task.reset(2)
@@ -303,7 +303,7 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
     from dataclasses import replace
 
     from controllers.model import matrix_to_rpy
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from devigrasp.policies.classical import ClassicalConfig
 
@@ -360,7 +360,7 @@ def test_a_corner_pinch_or_a_drop_opens_the_jaws_and_replans_without_that_candid
     import math
     from dataclasses import replace
 
-    from devigrasp.grasps.candidates import grasps_for
+    from devigrasp.grasps import grasps_for
     from devigrasp.policies import ClassicalGraspPolicy, Phase
     from devigrasp.task.grasp_task import denormalize_action
 

@@ -97,7 +97,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
                      max_steps: int | None = None, recorder=None) -> EpisodeOutcome:
     """Reset ``task`` to episode ``seed`` and let ``policy`` drive it to the end."""
     from .pose import PoseErrorTracker
-    from ..grasps.candidates import grasps_for
+    from ..grasps import grasps_for
     from ..sim.objects import object_com
 
     t_start = time.perf_counter()

@@ -67,7 +67,7 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
 
 
 def task_benchmarks(steps: int = 40) -> dict[str, float]:
-    from ..grasps.candidates import grasps_for
+    from ..grasps import grasps_for
     from ..policies import ClassicalGraspPolicy
     from ..task.grasp_task import GraspTask, TaskConfig
     from ..sim.objects import object_com

@@ -50,7 +50,8 @@ import numpy as np
 import pybullet as pb
 
 from . import profiles as GP
-from .candidates import NoGraspFound, grasps_for, pose_matrix
+from .cache import grasps_for
+from .grasp_set import NoGraspFound, pose_matrix
 from ..sim import World, WorldConfig
 from ..sim import objects as O
 

@@ -120,7 +120,7 @@ class DeViGraspEnv(gym.Env):
             name = self._objects[int(self.np_random.integers(len(self._objects)))]
         episode_seed = int(self.np_random.integers(2**31 - 1))
         obs = self.task.reset(episode_seed, object_name=name)
-        from ..grasps.candidates import grasps_for
+        from ..grasps import grasps_for
 
         self.grasps = grasps_for(self.task.object_spec, n=self.n_grasps)
         self.task_observation = obs

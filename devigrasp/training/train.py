@@ -196,7 +196,7 @@ def load_config(path, kind: str) -> TrainConfig:
 def graspable_objects(objects: str) -> list[str]:
     """The split's objects that have offline grasp candidates (an object whose cached set is
     empty cannot be grasped by the expert either; it is left out of training, with a note)."""
-    from ..grasps.candidates import NoGraspFound, grasps_for
+    from ..grasps import NoGraspFound, grasps_for
     from ..sim.objects import object_library, resolve_object
 
     specs = object_library(objects) if objects in ("seen", "unseen") else [resolve_object(objects)]
@@ -282,7 +282,7 @@ class Worker:
         from learning.policies import StudentPolicy, TeacherPolicy
 
         from ..bench.episode import get_task
-        from ..grasps.candidates import grasps_for
+        from ..grasps import grasps_for
         from ..sim.objects import object_com
 
         cfg = self.cfg
@@ -377,7 +377,7 @@ class Worker:
         from learning.policies import PointerStudentPolicy
 
         from ..bench.episode import get_task
-        from ..grasps.candidates import grasps_for
+        from ..grasps import grasps_for
         from ..policies.estimated import EstimatedPosePolicy
         from ..sim.objects import object_com
 

@@ -62,7 +62,7 @@ class GraspPlanner:
         self.q_home = Q_HOME.copy()
 
     def reset(self, grasps, size, com, category, symmetry: str) -> None:
-        """``grasps``: a ``devigrasp.grasps.candidates.GraspSet`` in the object frame; ``com``:
+        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame; ``com``:
         the centre of mass in that frame (None: the footprint's centre)."""
         self.grasps = grasps
         self.size = size

@@ -91,7 +91,7 @@ class ClassicalGraspPolicy:
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, obs: StepObservation, grasps, object_size, com=None) -> None:
-        """``grasps``: a ``devigrasp.grasps.candidates.GraspSet`` in the object frame; ``com``: the
+        """``grasps``: a ``devigrasp.grasps.GraspSet`` in the object frame; ``com``: the
         object's centre of mass in that frame (``devigrasp.sim.objects.object_com``; None:
         the footprint's centre)."""
         if self.estimator is not None:
