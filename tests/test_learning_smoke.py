@@ -59,7 +59,7 @@ def test_train_teacher_and_student_few_steps_then_bench_path(tmp_path):
 def test_shipped_configs_load():
     from pathlib import Path
 
-    from devigrasp.training.train import load_config, resolve_checkpoint
+    from devigrasp.training.config import load_config, resolve_checkpoint
 
     paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "learning").glob("*.json"))
     assert len(paths) >= 4
@@ -109,7 +109,9 @@ def test_dagger_rollout_records_the_learners_own_pointer_memory():
     import numpy as np
     import torch
 
-    from devigrasp.training.train import TrainConfig, Worker, _state_bytes
+    from devigrasp.training.config import TrainConfig
+
+    from devigrasp.training.rollouts import Worker, _state_bytes
     from learning import checkpoint as ckpt
     from learning.dagger import previous_pointer
 
@@ -144,7 +146,7 @@ def test_dagger_lift_labels_are_the_experts_waypoint_in_its_grasps_frame():
 
     import numpy as np
 
-    from devigrasp.training.train import Worker
+    from devigrasp.training.rollouts import Worker
     from learning.features import anchor_row, candidate_frame, rotation_from_6d
 
     T_ab = np.eye(4)

@@ -589,13 +589,13 @@ def test_pointer_head_config_errors():
         TeacherConfig(head="pointer", pooling="mean")
     with pytest.raises(ValueError, match="no pointer head"):
         TeacherNet(TeacherConfig(hidden=(8,), d=4, d_g=4, d_o=4)).pointer(_teacher_batch())
-    from devigrasp.training.train import TrainConfig
+    from devigrasp.training.config import TrainConfig
 
     with pytest.raises(ValueError, match="not both"):
         TrainConfig.from_dict({"kind": "teacher", "model": {"head": "pointer"}, "init_checkpoint": "t.pt"})
     with pytest.raises(ValueError, match="temperature"):
         TrainConfig.from_dict({"kind": "teacher", "ppo": {"iterations": 3, "gate_temperature": 0.0}})
-    from devigrasp.training.train import resolve_checkpoint
+    from devigrasp.training.config import resolve_checkpoint
 
     with pytest.raises(ValueError, match="does not exist"):
         resolve_checkpoint("assets/models/no_such_teacher.pt")

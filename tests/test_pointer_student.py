@@ -186,7 +186,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
     assert main(["train", "student", "--config", "c.json", "--out", "out", "--no-progress"]) == 0
     doc = json.loads((tmp_path / "out" / "student.json").read_text())
     assert doc["config"]["pointer"]["lift_head"] is True, "the pointer part took the teacher's config"
-    from devigrasp.training.train import load_episodes
+    from devigrasp.training.trainer import load_episodes
 
     eps = load_episodes(tmp_path / "out" / "data" / "iter_000.npz")
     assert len(eps) == 2 and all(len(e["label"]) == 10 for e in eps)
@@ -205,7 +205,7 @@ def test_pointer_student_trains_from_the_shipped_teacher_then_runs_on_the_bench_
 
 
 def test_config_validation_names_the_choices():
-    from devigrasp.training.train import TrainConfig
+    from devigrasp.training.config import TrainConfig
 
     with pytest.raises(ValueError, match="oracle, teacher, raw, ema, kalman, thm"):
         TrainConfig.from_dict({"kind": "student", "labeler": "lidar"})
