@@ -291,13 +291,13 @@ def test_missing_episode_function_is_a_clear_error_before_anything_runs(tmp_path
 def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monkeypatch):
     """No --checkpoint: ``assets/models/<policy>.pt`` (``DEFAULT_CHECKPOINTS`` maps the
     teacher to its best file) when it exists, else the clear error that lists what is shipped."""
-    import devigrasp.bench.runner as runner
+    from devigrasp.bench import checkpoints
 
-    monkeypatch.setattr(runner, "MODELS_DIR", tmp_path)
+    monkeypatch.setattr(checkpoints, "MODELS_DIR", tmp_path)
     (tmp_path / "student.pt").write_bytes(b"x")
     cfg = config(policies="thm,student")
     assert cfg.checkpoints == {"student": str(tmp_path / "student.pt")}
-    (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['student']}.pt").write_bytes(b"x")
+    (tmp_path / f"{checkpoints.DEFAULT_CHECKPOINTS['student']}.pt").write_bytes(b"x")
     assert config(policies="student").checkpoints == {"student": str(tmp_path / "student_pointer.pt")}
     # a variant's name runs the shipped file that holds it
     assert config(policies="student-ga-tma,student-tma").checkpoints == {
@@ -307,7 +307,7 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
     # the teacher's default is the best measured one, not the paper-head file named after it
     (tmp_path / "teacher.pt").write_bytes(b"x")
     assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher.pt")}
-    (tmp_path / f"{runner.DEFAULT_CHECKPOINTS['teacher']}.pt").write_bytes(b"x")
+    (tmp_path / f"{checkpoints.DEFAULT_CHECKPOINTS['teacher']}.pt").write_bytes(b"x")
     assert config(policies="teacher").checkpoints == {"teacher": str(tmp_path / "teacher_pointer_lift_ppo.pt")}
     assert config(policies="teacher", checkpoints={"teacher": str(tmp_path / "teacher.pt")}).checkpoints \
         == {"teacher": str(tmp_path / "teacher.pt")}
@@ -397,11 +397,11 @@ def test_learned_policies_without_torch_fail_before_any_episode(tmp_path, monkey
     the boundary (an errored record would count as done and poison a resume)."""
     import importlib.util
 
-    import devigrasp.bench.runner as runner
+    from devigrasp.bench import checkpoints
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
-    monkeypatch.setattr(runner, "MODELS_DIR", tmp_path)
+    monkeypatch.setattr(checkpoints, "MODELS_DIR", tmp_path)
     (tmp_path / "teacher.pt").write_bytes(b"x")
     with pytest.raises(BenchConfigError, match=r"teacher needs torch.*\.\[learn\]"):
         BenchConfig(policies="oracle,teacher", levels="none")

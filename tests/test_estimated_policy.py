@@ -9,7 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from devigrasp.bench.runner import BenchConfig, default_checkpoint
+from devigrasp.bench.checkpoints import default_checkpoint
+from devigrasp.bench.runner import BenchConfig
 from devigrasp.bench.spec import BenchConfigError, check_policy, is_learned
 from devigrasp.policies.estimated import EstimatedPosePolicy
 

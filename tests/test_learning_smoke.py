@@ -169,7 +169,7 @@ def test_dagger_lift_labels_are_the_experts_waypoint_in_its_grasps_frame():
 def test_the_shipped_teacher_runs_on_the_thm_estimate():
     """``--policy teacher-thm`` through the bench's path: the teacher network on the thm
     estimate at level difficult, the classical policy driving until a first estimate."""
-    from devigrasp.bench.runner import default_checkpoint
+    from devigrasp.bench.checkpoints import default_checkpoint
     from devigrasp.bench.episode import get_task, make_policy, run_task_episode
 
     task = get_task("flat", "difficult", "mug_classic_090", max_steps=12)
