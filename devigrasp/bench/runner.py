@@ -44,7 +44,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
-from . import checkpoints
+from . import checkpoints as _checkpoints
 from .checkpoints import default_checkpoint, shipped_models
 from .metrics import summarize
 from .pose import POSE_FIELDS
@@ -144,7 +144,7 @@ class BenchConfig:
             if policy not in checkpoints:
                 raise BenchConfigError(f"policy {policy!r} is learned and needs --checkpoint PATH "
                                        f"(or --checkpoint {policy}=PATH); shipped checkpoints "
-                                       f"in {checkpoints.MODELS_DIR}: {', '.join(shipped_models()) or 'none'}")
+                                       f"in {_checkpoints.MODELS_DIR}: {', '.join(shipped_models()) or 'none'}")
             if not Path(checkpoints[policy]).exists():
                 raise BenchConfigError(f"checkpoint of {policy!r} not found: {checkpoints[policy]}")
         put("checkpoints", checkpoints)
