@@ -794,7 +794,7 @@ def test_random_masks_and_depths_never_crash_or_nan(fs, models, pick, mask_kind,
         assert np.allclose(est.covariance, est.covariance.T)
         assert np.linalg.eigvalsh(est.covariance).min() >= -1e-12
         assert math.isfinite(est.residual) and est.residual >= 0.0
-        assert 0.0 <= est.coverage <= 1.0 and est.n_pixels >= 4 and est.reason == ""
+        assert 0.0 <= est.coverage <= 1.0 and est.n_pixels >= 3 and est.reason == ""  # 3 target pixels make a fit
         period = symmetry_period(m.symmetry)
         assert (est.yaw == 0.0) if period == 0.0 else (-period / 2 - 1e-12 <= est.yaw < period / 2 + 1e-12)
     else:
