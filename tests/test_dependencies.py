@@ -55,3 +55,43 @@ def test_package_imports_only_what_it_may(package):
     loaded = set(json.loads(out.stdout.strip().splitlines()[-1]))
     bad = sorted(loaded & FORBIDDEN[package])
     assert not bad, f"{package} pulled in {bad}"
+
+
+FLOORS = ("sim", "grasps", "task", "policies", "bench", "training", "cli")
+"""devigrasp's folders from the ground up (DESIGN §1): each imports only those below it."""
+
+
+def _devigrasp_imports(path: Path) -> set[str]:
+    """The devigrasp folders a module imports (at module level or inside functions)."""
+    import ast
+
+    module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+    package = module.rsplit(".", 1)[0] if path.name != "__init__.py" else module.removesuffix(".__init__")
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                names = [".".join(base + ([node.module] if node.module else []))]
+                if not node.module:
+                    names = [f"{names[0]}.{a.name}" for a in node.names]
+            else:
+                names = [node.module or ""]
+        else:
+            continue
+        found |= {n.split(".")[1] for n in names if n.startswith("devigrasp.") and n.count(".") >= 1}
+    return found
+
+
+def test_devigrasp_folders_import_only_the_floors_below():
+    bad = []
+    for floor, name in enumerate(FLOORS):
+        for path in sorted((ROOT / "devigrasp" / name).rglob("*.py")):
+            for other in _devigrasp_imports(path) - {name}:
+                if other not in FLOORS or FLOORS.index(other) > floor:
+                    bad.append(f"{path.relative_to(ROOT)} imports devigrasp.{other}")
+    assert not bad, "\n".join(bad)
+    top = {p.name for p in (ROOT / "devigrasp").iterdir() if p.name not in ("__init__.py", "py.typed", "__pycache__")}
+    assert top == set(FLOORS) | {"env.py"}, f"devigrasp/ holds {sorted(top)}"
