@@ -26,12 +26,9 @@ class GripperConfig:
     open_angle: float = -0.7
     """[rad] target when open (≈ 64 mm tip aperture); must be in [-1.2, 0]"""
     close_torque: float = 2.0
-    """[N·m] force bound when closing and the command names none. 4 N·m (ROBOT-NOTES: 1.5
-    dropped a box from a stiff, position-controlled arm) squeezed balls out of the jaws on the legged robot: the jaws
-    close in a V that pushes a round object toward the tips and the hand up, and the
-    whole-body controller's compliant arm gave way 5 cm, so the contacts slid over the ball
-    (oracle, flat, the 30 benchmark episodes of seeds 0-2: 22/30 at 4 N·m, 25/30 at 2, 2.5
-    and 3, both lost balls held; thm at difficult 15 → 17/30 at 2 N·m, 16 at 2.5)."""
+    """[N·m] force bound when closing and the command names none: more squeezes a round
+    object out of the jaws on the legged robot (they close in a V that pushes it toward the
+    tips while the compliant arm gives way); much less drops a box (ROBOT-NOTES)."""
     open_torque: float = 4.0
     """[N·m]"""
     min_aperture: float = 0.004

@@ -16,10 +16,8 @@ REPRODUCIBLE_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "defaul
 MKL's conditional numerical reproducibility, ATen's non-vectorized kernels and oneDNN's SSE4.1
 code path. Without it MKL, ATen and oneDNN pick kernels by the CPU's instruction set (AVX2,
 AVX-512…), whose sums differ in the last bits; a learned policy's episode amplifies that into
-another episode. Measured on an AVX-512 machine: the shipped pointer teacher's 10 episodes of
-seed 0 at level none, run again with MKL held to AVX2, were the same in 0 of 10 unpinned (0 of
-10 with float64 inference too) and in 10 of 10 pinned, at the same policy time per step
-(1.9 ms). Training does not pin (ATen's vectorized kernels serve the backward passes)."""
+another episode; pinned, the same episodes at the same policy time per step. Training does
+not pin (ATen's vectorized kernels serve the backward passes)."""
 
 
 def pin_cpu_kernels() -> bool:

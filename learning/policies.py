@@ -67,9 +67,7 @@ class TeacherPolicy:
     same candidate (the expert never returns to its pre-grasp without a retreat).
     ``"arrive"``: ``"latch"``, and it also switches on when the hand stands at the pointed
     pre-grasp: the goal within 1 mm of it and the measured hand within ``arrive_tolerance``,
-    the classical expert's own rule. Measured on a checkpoint trained before the other fixes
-    of ``learning.teacher``'s account (the 30 episodes of the issue's cell, level none):
-    learned 0 %, arrive 13.3 %: the learned stage rarely switched."""
+    the classical expert's own rule (the learned stage rarely switches)."""
     arrive_tolerance = (0.016, 0.24)
     """``stage_rule="arrive"``: position [m] and rotation [rad] tolerance (the classical
     policy's twice ``position_tolerance`` and ``rotation_tolerance``)."""
@@ -81,11 +79,8 @@ class TeacherPolicy:
     stalled for 3 steps: a jaw on the object), the classical expert's CLOSE test; the jaws
     then stay shut, the hand holds the grasp for ``close_steps`` and the lift follows with the
     gate shut (the direct head's command, jaws shut) until the jaws close on nothing, when
-    they open and the head decides again. Measured on the sixth session's pointer checkpoint
-    (the issue's 30 episodes, level none): with ``"learned"`` its gripper command never closed in
-    5 of its 26 failures although the hand stood at the grasp, 13.3 % succeeded; with
-    ``"arrive"`` 23.3 % (7/30: 4 balls, 2 bowls, a cube; it lost the brush, a ball and a bowl
-    that the learned command had grasped)."""
+    they open and the head decides again (a learned gripper command can stay open with the
+    hand at the grasp)."""
     close_tolerance = (0.008, 0.12)
     """``close_rule="arrive"``: the tight test's position [m] and rotation [rad] tolerance
     (the classical ``position_tolerance`` and ``rotation_tolerance``)."""
@@ -94,7 +89,7 @@ class TeacherPolicy:
     commanded at the pre-grasp (the head's own command shuts them gradually on the way in,
     which on an estimated target lands a jaw on the object's top). On for the teacher on an
     estimated pose (``devigrasp.policies.estimated``); off by default: on the true pose it
-    made 67 of seeds 0–11's 120 episodes at level none against 64 (10 won, 7 lost)."""
+    makes no measured difference."""
     close_steps = 3
     close_command = -0.5
     """``close_rule="arrive"``: the gripper command while the jaws are latched shut: 2 N·m of

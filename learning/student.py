@@ -36,10 +36,6 @@ grasp needs 5 mm. The pointer teacher's precision comes from the candidate set; 
 visual memory then has to correct the estimate's error, not to regress a pose. The pointer
 part can start from a trained pointer teacher (``init_pointer_from_teacher``: its weights,
 the columns that read ``z`` zero, so the untrained student is the teacher on the estimate).
-Measured at ``difficult`` (flat, seen objects, seeds 0–5, 60 episodes;
-``docs/results/bench-2026-12-19-s14/``): trained by DAgger on the classical thm policy's labels
-(``configs/learning/student_cpu_pointer_thm.json``, 15 min on 2 cores) 55.0 % where thm makes
-73.3 % on the same episodes; on the oracle's labels 0 of 10 (seed 0).
 """
 
 from __future__ import annotations

@@ -7,9 +7,8 @@
     z_g = W_o Σ_i α_i v_i
     u   = π_T([φ_o(f_o), s, e, ξ, z_g])           (9-D normalized command, tanh-bounded)
 
-``head="pointer"`` (not in the paper; measured: BC of the paper's head on the classical
-oracle reaches a held-out R² of 0.13–0.21 on the hand's Δp and below 0.25 on its rotations,
-2 cm off where a grasp needs 5 mm) adds a second head::
+``head="pointer"`` (not in the paper: the paper's head, cloned from the classical oracle, puts
+the hand ~2 cm off where a grasp needs 5 mm) adds a second head::
 
     k = argmax_i α_i                    (in training: the expert's candidate)
     [o_pre, o_grasp, gate, stage, r] = π_P([φ_o(f_o), s, e, ξ, z_g, g_k, h_k, gate⁻, stage⁻])
@@ -38,26 +37,7 @@ At inference the stage follows ``stage_rule`` (``learning.policies.TeacherPolicy
 ``"arrive"``: it also switches when the hand stands at the pointed pre-grasp, the classical
 expert's own test, and then stays switched), and the jaws close by ``close_rule`` (default
 ``"arrive"``: when the hand stands at the pointed grasp, by the expert's CLOSE test; then the
-lift follows with the gate shut). What made the pointer teacher grasp at all
-(traces, 2026-12-14; each fixed in turn):
-
-- the robot trotted in place under the learner's few mm/s of base command, shaking the arm
-  base by ±1 cm (``controllers.gait``: a command deadband);
-- the learned stage rarely switched although the hand stood on the pre-grasp (the arrive rule);
-- ``prev`` was the expert's in training and the learner's own at inference, so a learner that
-  missed the expert's gate opening stayed shut (DAgger records the learner's own memory);
-- only the labelled stage's offset was trained, so the arrive rule read an untrained grasp
-  offset (both stages' offsets are labelled at every pointed step, ``POINTER_PAIR_KEYS``);
-- the oracle's labels went stale when the learner grasped or lifted on its own (the oracle now
-  lifts an object found in its jaws and follows the goal along its lift path).
-
-Benched (flat, seen objects, level ``none``, 30 episodes; the classical oracle: 93 %): before
-these fixes 0 % and 3.3 % for checkpoints of ``configs/learning/teacher_cpu_pointer.json``
-(``docs/results/bench-2026-12-14-s5-teacher/``); with all five 13.3 % (4/30; 6.7 % without the
-last one), mostly timeouts: its grasps came late, and its gripper command never closed at 5 of
-the grasps it reached (``docs/results/bench-2026-12-14-s6/``). The same checkpoint with
-``close_rule="arrive"`` 23.3 %; retrained with the rule in its DAgger rollouts (3 iterations,
-the shipped ``assets/models/teacher_pointer.pt``) 50.0 % (``docs/results/bench-2026-12-17-s7/``).
+lift follows with the gate shut).
 
 ``lift_head=True`` (with the pointer head): in the lift, once the jaws are latched shut
 (``close_rule="arrive"``) or hold the object with the gate shut, the hand's command moves toward
@@ -72,22 +52,14 @@ waypoints in the frame of its grasp pose (``learning.dagger.lift_loss``; the exp
 straight up 3 cm, then along a joint-space line to a tilted, drawn-in pose that its IK
 reaches). Why: the direct head's lift integrated roll and yaw increments at the hand's
 near-top-down pitch, where the two turn about nearly the same axis, and spun the hand until
-the whole-body QP failed. With the shipped pointer teacher, 6 of its 15 failures on the issue's
-30 episodes (this machine, 2026-12-17) were such faults once the gate had shut, and letting the
-classical expert take over each lift (everything else the teacher's) made 73.3 % of the 30
-out of 50.0 %. Trained at the same budget (``configs/learning/teacher_cpu_pointer_lift.json``,
-3 DAgger iterations) the lift-head teacher made 51.7 % of seeds 0–11 (120 episodes) against
-31.7 % without it, with tilts and drops 23 → 5; 6 iterations made 40.0 % of seeds 0–2
-(``docs/results/bench-2026-12-17-s11/``).
+the whole-body QP failed.
 
 ``free_target=True`` (with the pointer head): while the gate is shut the hand's command moves
 toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base frame (``r₆`` two
 rotation columns, Gram–Schmidt), trained with MSE on the expert's target pose of every step
 (``ptr_free``). The direct head integrates its own increments: while walking to the table its
 small rotation errors accumulated into the goal until the arm faulted or hit the table. No
-gain measured: after 6 DAgger iterations 0 % with it (26 timeouts, 2 tilts, 2 controller
-faults of 30) and 0 % without (27 timeouts, 2 controller faults, 1 object fallen); the faults
-fell with the DAgger iterations (6–10 after two), not with the head.
+gain has been measured (``docs/results/learning-design-notes.md``).
 
 ``pooling="mean"`` is the ablation without grasp attention: α uniform over the valid
 candidates (the same projections and head, no state conditioning). A separate critic MLP on
