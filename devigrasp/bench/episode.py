@@ -1,7 +1,7 @@
 """Run one benchmark episode: task + policy (+ video), the bench's episode function.
 
 ``run_episode(spec)`` is what ``devigrasp bench`` calls (by the import path
-``devigrasp.task:run_episode``) in each worker. A worker keeps one ``GraspTask`` per terrain
+``devigrasp.bench.episode:run_episode``) in each worker. A worker keeps one ``GraspTask`` per terrain
 and camera setting between episodes (building a world costs ~0.2 s; a reset ~2 ms), so the
 same process serves a whole cell cheaply. Everything an episode draws comes from
 ``spec.episode_seed``: the same spec gives the same episode in any worker.

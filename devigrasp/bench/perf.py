@@ -5,7 +5,7 @@
 - ``bench.report_ms``: the whole ``devigrasp report`` of 1,000 episodes, PNGs included.
 - ``bench.pool_overhead_ms``: start two worker processes, run 4 instant episodes, stop them.
 - ``bench.high_level_step_ms`` (one high-level step of the real task) comes from the ``task``
-  suite of ``devigrasp perf`` (``devigrasp.perf.task_benchmarks``).
+  suite of ``devigrasp perf`` (``devigrasp.cli.perf.task_benchmarks``).
 
 ``python -m devigrasp.bench.perf --speedup [--workers 2 --episodes 16 --work 2500]`` times a
 fixed set of CPU-bound synthetic episodes (``busy_episode``, ~0.3 s each here) serially and

@@ -40,7 +40,7 @@ Sampler (``sample_grasps``, Dex-Net style)
    want the best first.
 
 **Execution profiles** (sampler version 2): each candidate is checked where the policy will
-execute it. ``grasp_profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh)
+execute it. ``profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh)
 gives its along-jaw pinch position (``pinch_x_for``: balls 0.142, boxes 0.145 or nearer the
 tips, others GRASP_X), its jaw opening (``open_angle``) and whether the profile's rules hold
 (box top-edge rule, minimum pinch depth below the top for bottles and tools). Steps 3-4 place
@@ -342,7 +342,7 @@ EDGE_MARGIN_M = 0.005
 def _profile_geometry(target: _Target, poses: np.ndarray, widths: np.ndarray, idx: np.ndarray):
     """(pinch_x, opening, feasible, margin), each (N,), of candidates under their profile.
 
-    ``grasp_profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh) gives
+    ``profiles.profile_for`` (the object's category; ``"user"`` for a bare mesh) gives
     the along-jaw pinch position the policy will use (``pinch_x_for``: boxes slide toward the
     palm by the top-edge rule, low pinches toward the tips), its jaw opening (``open_angle``)
     and whether the profile's rules (pinch depth, top edge, height) hold; ``margin`` [m]: how
@@ -455,7 +455,7 @@ def sample_grasps(obj, n: int = DEFAULT_N, seed: int = DEFAULT_SEED, params: Gra
         poses[:, :3, 3] = ((p1 + p2) / 2)[pair]
         poses[:, 3, 3] = 1.0
         w = width[pair]
-        # The execution profile (grasp_profiles) of each candidate: where along the jaws the
+        # The execution profile (profiles) of each candidate: where along the jaws the
         # policy will put the pinch, how far it opens, and whether the profile's rules hold.
         pinch_x, q_open, feasible, edge_margin = _profile_geometry(target, poses, w, idx)
         stats["profile_feasible"] = int(feasible[idx].sum())

@@ -131,7 +131,7 @@ class GraspSet:
     frame: name of the frame the poses are in.
     stats: per-stage candidate counts of the run that produced the set (JSON-able).
     pinch_x: (N,) where along the jaws (``gripperStator`` x [m]) each pinch is planned to sit:
-        the execution profile's (``grasp_profiles.profile_for``) value the sampler checked the
+        the execution profile's (``profiles.profile_for``) value the sampler checked the
         gripper at; GRASP_X for files written before sampler version 2.
     opening: (N,) ``jointGripper`` angle [rad] the check opened the gripper to (the profile's
         ``open_angle``); ``gripper_opening_for_width`` for older files.

@@ -1,6 +1,6 @@
 """Fixed-base grasp lab: does the Z1 lift a library object with a given execution profile?
 
-``python -m devigrasp.grasplab --object NAME | --category CAT | --all [--trials N] [--json FILE]``
+``python -m devigrasp.grasps.lab --object NAME | --category CAT | --all [--trials N] [--json FILE]``
 
 Per trial (``run_trial``): ``World.reset(seed)`` places the object (random table height
 0.25–0.75 m, position and yaw); the robot's trunk is pinned level by a fixed constraint at
@@ -12,7 +12,7 @@ gripper by its servo exactly as ``bridge.ControlBridge.apply`` drives it. Physic
 World's (2 ms steps, 20 solver iterations).
 
 The candidate is chosen as the classical policy chooses it: the object's shipped candidates,
-each realised with ``grasp_profiles.profile_for`` (or an override), scored
+each realised with ``profiles.profile_for`` (or an override), scored
 ``0.3·quality + 0.4·top + 0.2·clearance + 0.1·nearness`` (+ the profile's tilt preference),
 the best one whose grasp and pre-grasp are both reachable (IK within 5 mm / 0.05 rad).
 
@@ -76,7 +76,7 @@ class LabConfig:
     pose_noise: float = 0.0
     """Uniform ± error [m] added to the object position the candidate is planned on."""
     profile: str = "current"
-    """``current`` (``grasp_profiles.profile_for``) or ``baseline`` (the pre-study values)."""
+    """``current`` (``profiles.profile_for``) or ``baseline`` (the pre-study values)."""
     overrides: tuple = ()
     """(field, value) pairs applied to every trial's profile (the sweeps)."""
     max_candidates: int = 64
@@ -395,7 +395,7 @@ def _parse_override(s: str):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m devigrasp.grasplab", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m devigrasp.grasps.lab", description=__doc__.split("\n\n")[0])
     which = ap.add_mutually_exclusive_group(required=True)
     which.add_argument("--object", action="append", metavar="NAME")
     which.add_argument("--category", action="append", choices=O.CATEGORIES)
@@ -404,7 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="write every trial and the summary here")
     ap.add_argument("--profile", choices=("current", "baseline"), default="current",
-                    help="current: grasp_profiles.profile_for; baseline: the pre-study execution")
+                    help="current: profiles.profile_for; baseline: the pre-study execution")
     ap.add_argument("--set", action="append", type=_parse_override, default=[], metavar="FIELD=VALUE",
                     help="override a GraspProfile field for every trial (repeatable)")
     ap.add_argument("--standoff", type=float, default=LabConfig.standoff)

@@ -264,7 +264,7 @@ class ClassicalGraspPolicy:
         """g ≥ 0 opens: aperture = 0.03 + 0.067·g m at the tips (see ``task``)."""
         if self._plan is None:
             return 0.5
-        # the profile's margin over the width (grasp_profiles; 38 mm as measured)
+        # the profile's margin over the width (profiles; 38 mm as measured)
         width = self._plan[3]
         return self.planner.profile(width).open_command(width)
 
