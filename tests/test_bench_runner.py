@@ -422,3 +422,18 @@ def test_read_records_keeps_the_first_of_each_key_with_one_warning(tmp_path):
     assert any("not an episode record" in t for t in texts)
     assert any(":4: episode k0 is listed twice and 3 more (lines up to 7); the first of each is kept" in t
                for t in texts)
+
+
+def test_results_recorded_under_the_old_episode_function_path_still_resume(tmp_path):
+    """Folders written before the episode runner moved to devigrasp.bench.episode recorded
+    ``devigrasp.task:run_episode``: that path still loads, and such a folder accepts a run
+    with the new default."""
+    from devigrasp.bench.runner import load_episode_fn
+    from devigrasp.bench.spec import DEFAULT_EPISODE_FN
+    from devigrasp.bench.store import update_run_json
+
+    assert load_episode_fn("devigrasp.task:run_episode") is load_episode_fn(DEFAULT_EPISODE_FN)
+    (tmp_path / "run.json").write_text(json.dumps({"fixed": {"episode_fn": "devigrasp.task:run_episode",
+                                                              "max_steps": 150}, "runs": []}))
+    info = update_run_json(tmp_path, {"episode_fn": DEFAULT_EPISODE_FN, "max_steps": 150}, {})
+    assert info["fixed"]["episode_fn"] == DEFAULT_EPISODE_FN
