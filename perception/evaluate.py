@@ -8,8 +8,8 @@
 and view, the median and 90th percentile of the position error [mm] and of the yaw error
 [deg] (modulo the model's symmetry) of single-view fits started 1 cm / 3° from the truth on the
 table top the record names, the fraction of frames with a valid fit, and the median time of a
-fit [ms]. Frames with the object lifted off the table, or with fewer than 4 target pixels, are
-left out.
+fit [ms]. Frames with the object lifted off the table or tilted more than 5° (knocked over:
+not an upright pose), or with fewer than 4 target pixels, are left out.
 
 Scenario (:class:`~perception.synthetic.BallScene`): a static ball (r = 4 cm) on a table,
 seen at 96x54 by a forward camera approaching on a swaying trunk and a wrist camera closing
@@ -32,6 +32,7 @@ the fraction of all steps with a valid estimate.
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import sys
 import time as _time
@@ -174,7 +175,7 @@ def evaluate_frames(path, seed: int = 0) -> list[dict]:
     cells: dict = {}
     for r in fs.records:
         f, T = r.frame, r.T_world_object
-        if np.count_nonzero(f.mask) < 4 or T[2, 3] > r.table_height + 0.01:
+        if np.count_nonzero(f.mask) < 4 or T[2, 3] > r.table_height + 0.01 or T[2, 2] < math.cos(math.radians(5)):
             continue
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         prior = (T[0, 3] + rng.normal(0, 0.01), T[1, 3] + rng.normal(0, 0.01), yaw + rng.normal(0, 0.05))
