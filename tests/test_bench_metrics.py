@@ -184,3 +184,21 @@ def test_episode_result_checks_pose_fields():
         EpisodeResult(success=True, steps=3, pose_err_mm=float("nan"))
     with pytest.raises(ValueError, match="commits"):
         EpisodeResult(success=True, steps=3, commits=-1)
+
+
+def test_phase_table_gives_each_cells_median_steps_per_phase():
+    from devigrasp.bench.report import render_phases
+
+    base = {"policy": "thm", "level": "none", "terrain": "slope", "objects": "seen"}
+    records = [dict(base, phase_steps={"approach": 60, "align": 4}),
+               dict(base, phase_steps={"approach": 20, "align": 6, "grasp": 9}),
+               dict(base, phase_steps={"approach": 30, "align": 5}),
+               dict(base, phase_steps=None),  # a policy without phases: not counted
+               dict(base, policy="oracle", phase_steps={"approach": 22})]
+    text = render_phases(records, ["oracle", "thm"])
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert lines[0].split("|")[5:8] == [" approach ", " align ", " grasp "]
+    oracle, thm = lines[1], lines[2]
+    assert oracle.startswith("| oracle") and [c.strip() for c in oracle.split("|")[5:8]] == ["22", "0", "0"]
+    assert thm.startswith("| thm") and [c.strip() for c in thm.split("|")[5:8]] == ["30", "5", "0"]
+    assert render_phases([dict(base, phase_steps=None)], ["thm"]) == ""

@@ -11,7 +11,7 @@ import pytest
 
 from devigrasp.bench.episode import get_task
 from devigrasp.grasps import grasps_for
-from devigrasp.policies.classical import ClassicalGraspPolicy
+from devigrasp.policies.classical import ClassicalGraspPolicy, Phase
 from devigrasp.policies.classical.geometry import equivalent_yaws
 from devigrasp.policies.classical.target import box_model
 from devigrasp.sim.objects import object_com
@@ -60,3 +60,24 @@ def test_an_object_known_only_by_its_size_is_fitted_as_its_box():
     model = box_model((0.12, 0.05, 0.04))
     assert model.symmetry == "180"
     np.testing.assert_allclose(model.size, [0.12, 0.05, 0.04], atol=1e-9)
+
+
+def test_phase_steps_count_every_step_of_an_episode():
+    from devigrasp.bench.episode import make_policy, run_task_episode
+
+    task = get_task("flat", "none", "ball_050")
+    out = run_task_episode(task, make_policy("thm"), 4, object_name="ball_050", max_steps=12)
+    assert out.steps == 12
+    assert sum(out.phase_steps.values()) == out.steps
+    assert set(out.phase_steps) <= {p.value for p in Phase}
+    assert out.phase_steps.get("approach", 0) > 0
+
+
+def test_episode_results_refuse_phase_counts_beyond_the_episode():
+    from devigrasp.bench.spec import EpisodeResult
+
+    EpisodeResult(success=False, steps=5, failure_reason="timeout", phase_steps={"approach": 5})
+    with pytest.raises(ValueError, match="more than"):
+        EpisodeResult(success=False, steps=5, failure_reason="timeout", phase_steps={"approach": 4, "align": 2})
+    with pytest.raises(ValueError, match="ints"):
+        EpisodeResult(success=False, steps=5, failure_reason="timeout", phase_steps={"approach": -1})

@@ -84,6 +84,8 @@ class EpisodeOutcome:
     yaw_err_deg: float | None = None
     pose_err_approach_mm: float | None = None
     commits: int | None = None
+    phase_steps: dict | None = None
+    """steps the policy spent in each of its phases (a policy with a ``phase``), else None"""
 
     @property
     def pose(self) -> dict:
@@ -109,6 +111,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     policy_s = 0.0
     result = None
     pose = PoseErrorTracker()
+    phases: dict = {}
     if recorder is not None:
         recorder.add(task, obs, policy)
     for _ in range(limit):
@@ -116,6 +119,10 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
         a = policy.act(obs)
         policy_s += time.perf_counter() - t0
         pose.observe(policy, obs.object_pose_world)  # the truth of the view the policy acted on
+        phase = getattr(policy, "phase", None)
+        if phase is not None:
+            name = str(getattr(phase, "value", phase))
+            phases[name] = phases.get(name, 0) + 1
         actions.append(a)
         result = task.step(a)
         obs = result.observation
@@ -137,7 +144,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     }
     return EpisodeOutcome(success, steps, reason, np.array(actions).reshape(-1, 9), timings,
                           list(getattr(policy, "log", [])), task.object_spec.name, task.object_spec.category,
-                          **pose.result())
+                          **pose.result(), phase_steps=phases or None)
 
 
 def run_episode(spec):
@@ -156,7 +163,7 @@ def run_episode(spec):
     return EpisodeResult(
         success=out.success, steps=out.steps, failure_reason=out.failure_reason, actions=out.actions,
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,
-        extra={"log": out.log[-20:]}, **out.pose,
+        extra={"log": out.log[-20:]}, **out.pose, phase_steps=out.phase_steps,
     )
 
 

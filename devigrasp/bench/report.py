@@ -172,6 +172,32 @@ def _pose_section(by: Mapping[tuple, Mapping[str, Any]], policies: Sequence[str]
     return lines + _md_table(header, body) + [""]
 
 
+_PHASE_ORDER = ("approach", "align", "pregrasp", "grasp", "close", "lift", "hold", "wait", "retreat")
+
+
+def render_phases(records: Sequence[Mapping[str, Any]], policies: Sequence[str]) -> str:
+    """Median steps per phase of each cell's episodes that recorded ``phase_steps`` (a phase an
+    episode never entered counts 0); an empty string when none did."""
+    import numpy as np
+
+    cells: dict[tuple, list[Mapping[str, int]]] = {}
+    for r in records:
+        ph = r.get("phase_steps")
+        if ph and not r.get("error"):
+            cells.setdefault((r["policy"], r["level"], r["terrain"], r["objects"]), []).append(ph)
+    if not cells:
+        return ""
+    seen = {k for phs in cells.values() for ph in phs for k in ph}
+    names = [n for n in _PHASE_ORDER if n in seen] + sorted(seen - set(_PHASE_ORDER))
+    rank = {p: i for i, p in enumerate(policies)}
+    keys = sorted(cells, key=lambda k: (k[2], k[3], rank.get(k[0], len(rank)), k[1]))
+    lines = ["## Steps per phase", "",
+             "Median over a cell's episodes of the high-level steps spent in each phase of the policy.", ""]
+    rows = [[p, lvl, t, objects_label(o)] + [_fmt(float(np.median([ph.get(n, 0) for ph in cells[(p, lvl, t, o)]])), 0)
+                                              for n in names] for p, lvl, t, o in keys]
+    return "\n".join(lines + _md_table(["Policy", "Level", "Terrain", "Objects"] + names, rows)) + "\n"
+
+
 def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies: Sequence[str]) -> str:
     """The paired section of ``table.md``: each of ``policies`` against ``baseline`` on the
     episodes both ran, per (level, terrain, objects); a policy that shares no episode with
@@ -316,6 +342,9 @@ def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = Fa
     order = _orders(out, records)
     rows = summarize(records, order)
     text = render_table(rows, cell_errors(records))
+    phases = render_phases(records, order["policy"])
+    if phases:
+        text = text + "\n" + phases
     if paired is not None:
         text = text + "\n" + render_paired(records, paired, order["policy"])
     paths = write_summary(out, rows)

@@ -251,6 +251,7 @@ def execute(fn: Callable[[EpisodeSpec], EpisodeResult], spec: EpisodeSpec, entry
             "timings": {str(k): float(v) for k, v in res.timings.items()},
             "extra": dict(res.extra), "error": False,
             **_pose_fields(res),
+            "phase_steps": None if res.phase_steps is None else {str(k): int(v) for k, v in res.phase_steps.items()},
         }
         _check_json(record)
         return record

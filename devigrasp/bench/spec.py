@@ -256,7 +256,9 @@ class EpisodeResult:
     ``{"physics": 3.1, "perception": 0.4}``. extra: any other JSON-able per-episode data.
     pose_err_mm, yaw_err_deg, pose_err_approach_mm, commits: an estimator policy's pose error
     (``bench.pose.POSE_FIELDS``, DESIGN §6), ``None`` where not measured; stored as top-level
-    keys of the episode's record.
+    keys of the episode's record. phase_steps: steps per phase of a policy that has phases
+    (the classical policy's ``approach``, ``align``, ``pregrasp``…), ``None`` otherwise; a
+    top-level key of the record too.
     """
 
     success: bool
@@ -274,6 +276,7 @@ class EpisodeResult:
     yaw_err_deg: float | None = None
     pose_err_approach_mm: float | None = None
     commits: int | None = None
+    phase_steps: dict[str, int] | None = None
 
     def __post_init__(self) -> None:
         if self.as_l1 is None and self.actions is not None:
@@ -292,3 +295,8 @@ class EpisodeResult:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.commits is not None and self.commits < 0:
             raise ValueError(f"negative commits {self.commits}")
+        if self.phase_steps is not None:
+            if any(not isinstance(v, (int, np.integer)) or v < 0 for v in self.phase_steps.values()):
+                raise ValueError(f"phase_steps must count steps (ints >= 0), got {self.phase_steps}")
+            if sum(self.phase_steps.values()) > self.steps:
+                raise ValueError(f"phase_steps {self.phase_steps} count more than the {self.steps} steps")
