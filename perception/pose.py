@@ -182,16 +182,23 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
         return fit if fit is not None and fit.starts.size >= _MIN_PIXELS else None
 
     def fit_from(c, yaws):
-        """Solve from each of ``yaws`` at centre ``c`` (the start's cost says little: an
-        elongated footprint's flip scores well until solved); (x, rms, fit) or None."""
+        """Solve from each of ``yaws`` at centre ``c`` (a start's cost says little: an
+        elongated footprint's flip scores well until a few steps are taken); (x, rms, fit)."""
         fit = build(c)
         if fit is None:
             return None
         cand = [np.array([c[0], c[1], y]) for y in yaws]
-        best = None
+        screened = []
         for x0 in cand:
             sub = fit.pruned(x0)
-            x, cost = sub.solve(x0)
+            # many starts: a few steps each, then the two best to the end
+            x, cost = sub.solve(x0, iters=3 if len(cand) > 2 else 10)
+            screened.append((cost, x, sub, x0))
+        screened.sort(key=lambda e: e[0])
+        best = None
+        for cost, x, sub, x0 in screened[:2]:
+            if len(cand) > 2:
+                x, cost = sub.solve(x)
             if best is None or cost < best[1]:
                 best = (x, cost, sub, x0)
         x, cost, fit, x0 = best
@@ -232,7 +239,7 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
                 result = flip
         if result is not None and not plausible(result):
             result = None
-    if result is None or result[1] > (_GOOD_FIT if x_prior is None else _GOOD_PRIOR_FIT):
+    if result is None or result[1] > (_GOOD_FIT if x_prior is None else 2 * _GOOD_PRIOR_FIT):
         # no prior, or it led nowhere good: start from where the masks' depth and rays put it
         centres = (depth_c, _start_centre(seen, model, z0)) if any_clean else (_start_centre(seen, model, z0), depth_c)
         for c in centres:

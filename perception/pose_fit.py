@@ -154,7 +154,8 @@ _GOOD_FIT = 0.001
 """[m] RMS constraint violation of a fit that ends the search over starts: wrong minima of
 a bottle or a screwdriver seen alone score 2–3 mm, the truth under 1 mm."""
 _GOOD_PRIOR_FIT = 0.003
-"""[m] ... and of a fit from the prior (last step's estimate) that needs no search."""
+"""[m] ... and of a fit from the prior (last step's estimate) that needs no flip; twice this
+and the search starts over (a poorer fit still measures, with a lower reliability)."""
 _RAY_STEP = 0.01
 """[m] spacing of the samples along a ray inside the model's reach."""
 _MAX_SAMPLES = 24
