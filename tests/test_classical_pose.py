@@ -71,6 +71,7 @@ def test_phase_steps_count_every_step_of_an_episode():
     assert sum(out.phase_steps.values()) == out.steps
     assert set(out.phase_steps) <= {p.value for p in Phase}
     assert out.phase_steps.get("approach", 0) > 0
+    assert out.one_shot is False  # 12 steps: no success, so not a one-shot success
 
 
 def test_episode_results_refuse_phase_counts_beyond_the_episode():

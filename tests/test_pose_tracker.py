@@ -94,3 +94,47 @@ def test_missing_or_bad_values_are_skipped():
     # no symmetry attribute: "none"
     p = SimpleNamespace(pose_estimate=pose(yaw_deg=170.0), committed_pose=pose(yaw_deg=170.0), commits=1)
     assert run([(p, pose(yaw_deg=-10.0))])["yaw_err_deg"] == pytest.approx(180.0)
+
+
+# ------------------------------------------------------------------------------ one-shot (OSSR)
+def _trace(distances):
+    from devigrasp.bench.pose import OneShotTracker
+
+    t = OneShotTracker()
+    for d in distances:
+        t.observe([d, 0.0, 0.5], [0.0, 0.0, 0.5])
+    return t
+
+
+def test_a_hand_that_never_leaves_after_reaching_is_one_shot():
+    t = _trace([1.5, 1.0, 0.6, 0.29, 0.1, 0.05, 0.4, 0.49, 0.2])  # came near, stayed within 0.5 m
+    assert t.reached and not t.backed_off
+    assert t.one_shot(True) and not t.one_shot(False)
+
+
+def test_backing_off_past_half_a_metre_after_reaching_is_not_one_shot():
+    t = _trace([1.5, 0.3, 0.2, 0.51, 0.1])  # 0.3 counts as reached; 0.51 is a back-off
+    assert t.backed_off and not t.one_shot(True)
+
+
+def test_far_before_ever_reaching_does_not_count():
+    t = _trace([2.0, 0.8, 0.6, 0.9, 0.31, 0.6])  # never within 0.3 m
+    assert not t.reached and not t.backed_off and t.one_shot(True)
+
+
+def test_ossr_counts_one_shot_successes_among_all_episodes():
+    from devigrasp.bench.metrics import aggregate
+
+    recs = [{"success": True, "steps": 90, "one_shot": True, "as_l1": 0.1},
+            {"success": True, "steps": 120, "one_shot": False, "as_l1": 0.1},
+            {"success": False, "steps": 150, "one_shot": False, "as_l1": 0.1},
+            {"success": False, "steps": 0, "error": True, "as_l1": None}]
+    assert aggregate(recs)["OSSR"] == 25.0
+    assert aggregate([{"success": True, "steps": 90, "as_l1": 0.1}])["OSSR"] is None  # an old record
+
+
+def test_a_failed_episode_cannot_be_recorded_one_shot():
+    from devigrasp.bench.spec import EpisodeResult
+
+    with pytest.raises(ValueError, match="one-shot"):
+        EpisodeResult(success=False, steps=10, failure_reason="timeout", one_shot=True)

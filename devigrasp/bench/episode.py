@@ -86,6 +86,8 @@ class EpisodeOutcome:
     commits: int | None = None
     phase_steps: dict | None = None
     """steps the policy spent in each of its phases (a policy with a ``phase``), else None"""
+    one_shot: bool | None = None
+    """succeeded without backing off (``bench.pose.OneShotTracker``)"""
 
     @property
     def pose(self) -> dict:
@@ -98,7 +100,7 @@ class EpisodeOutcome:
 def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None = None,
                      max_steps: int | None = None, recorder=None) -> EpisodeOutcome:
     """Reset ``task`` to episode ``seed`` and let ``policy`` drive it to the end."""
-    from .pose import PoseErrorTracker
+    from .pose import OneShotTracker, PoseErrorTracker
     from ..grasps import grasps_for
     from ..sim.objects import object_com
 
@@ -111,6 +113,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     policy_s = 0.0
     result = None
     pose = PoseErrorTracker()
+    shot = OneShotTracker()
     phases: dict = {}
     if recorder is not None:
         recorder.add(task, obs, policy)
@@ -126,6 +129,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
         actions.append(a)
         result = task.step(a)
         obs = result.observation
+        shot.observe((obs.arm_base_world @ obs.ee_pose_arm_base)[:3, 3], obs.object_pose_world[:3, 3])
         if recorder is not None:
             recorder.add(task, obs, policy)
         if result.terminated or result.truncated:
@@ -144,7 +148,7 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     }
     return EpisodeOutcome(success, steps, reason, np.array(actions).reshape(-1, 9), timings,
                           list(getattr(policy, "log", [])), task.object_spec.name, task.object_spec.category,
-                          **pose.result(), phase_steps=phases or None)
+                          **pose.result(), phase_steps=phases or None, one_shot=shot.one_shot(success))
 
 
 def run_episode(spec):
@@ -163,7 +167,7 @@ def run_episode(spec):
     return EpisodeResult(
         success=out.success, steps=out.steps, failure_reason=out.failure_reason, actions=out.actions,
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,
-        extra={"log": out.log[-20:]}, **out.pose, phase_steps=out.phase_steps,
+        extra={"log": out.log[-20:]}, **out.pose, phase_steps=out.phase_steps, one_shot=out.one_shot,
     )
 
 

@@ -5,6 +5,9 @@
 - ASTS: mean length over successful episodes (``None`` when there is none).
 - AS-L1: mean over episodes of the per-episode mean ‖a_t − a_{t−1}‖₁ of consecutive
   normalized actions (``as_l1``).
+- OSSR (DQ-Net): episodes that succeed one-shot, in percent of all: once the end-effector
+  has come within 0.3 m of the object, going farther than 0.5 m from it again makes an
+  episode not one-shot (``bench.pose.OneShotTracker``; records' ``one_shot``).
 - Pose error (estimator policies, ``bench.pose``): ``pose_err_mm`` and ``yaw_err_deg``, the
   median over the episodes that committed to a pose of the error of the pose committed to
   at the first final advance (yaw modulo the object's symmetry); ``pose_err_approach_mm``,
@@ -35,7 +38,7 @@ CELL_FIELDS = ("policy", "level", "terrain", "objects")
 """A summary row is one (policy, level, terrain, objects) cell, pooled over seeds."""
 
 SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "AES", "ASTS", "AS_L1",
-                  "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
+                  "OSSR", "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Keys of a ``summary.json`` row, in order (DESIGN §8)."""
 
 POSE_METRICS = ("pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
@@ -62,7 +65,7 @@ def as_l1(actions: np.ndarray | Sequence[Sequence[float]]) -> float:
 
 
 def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """``episodes``, ``errors``, ``SR`` [%], ``AES``, ``ASTS``, ``AS_L1`` and the medians
+    """``episodes``, ``errors``, ``SR`` [%], ``AES``, ``ASTS``, ``AS_L1``, ``OSSR`` [%] and the medians
     ``POSE_METRICS`` of some episode records.
 
     Every value is ``None`` where there is nothing to average (no episode, no success, only
@@ -79,8 +82,17 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         "AES": float(np.mean([r["steps"] for r in ok])) if ok else None,
         "ASTS": float(np.mean([r["steps"] for r in wins])) if wins else None,
         "AS_L1": float(np.mean(l1)) if l1 else None,
+        "OSSR": _ossr(recs),
         **{k: _median(r.get(k) for r in ok) for k in POSE_METRICS},
     }
+
+
+def _ossr(recs: Sequence[Mapping[str, Any]]) -> float | None:
+    """One-shot successes in percent of all episodes (an errored one is not one-shot);
+    ``None`` when no episode tracked it (records older than the key)."""
+    if not recs or all(r.get("one_shot") is None and not r.get("error") for r in recs):
+        return None
+    return 100.0 * sum(bool(r.get("one_shot")) for r in recs) / len(recs)
 
 
 def _median(values: Iterable[Any]) -> float | None:

@@ -91,3 +91,28 @@ class PoseErrorTracker:
             "pose_err_approach_mm": float(np.mean(self._approach)) if self._approach else None,
             "commits": self._commits,
         }
+
+
+class OneShotTracker:
+    """Whether an episode stays one-shot (DQ-Net's OSSR, DESIGN §6): once the end-effector has
+    come within ``near`` [m] of the object, going farther than ``far`` [m] from it again
+    makes the episode not one-shot."""
+
+    def __init__(self, near: float = 0.3, far: float = 0.5) -> None:
+        if not 0 < near < far:
+            raise ValueError(f"need 0 < near < far, got near={near}, far={far}")
+        self.near, self.far = near, far
+        self.reached = False
+        self.backed_off = False
+
+    def observe(self, ee_world, object_world) -> None:
+        """One step's end-effector and object positions (world, [m])."""
+        d = float(np.linalg.norm(np.asarray(ee_world, float)[:3] - np.asarray(object_world, float)[:3]))
+        if d <= self.near:
+            self.reached = True
+        elif self.reached and d > self.far:
+            self.backed_off = True
+
+    def one_shot(self, success: bool) -> bool:
+        """A success without backing off."""
+        return bool(success) and not self.backed_off

@@ -3,8 +3,9 @@
 Writes, from ``DIR/episodes.jsonl``:
 
 - ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, AES,
-  ASTS, AS_L1, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8; SR in percent,
-  ASTS ``null`` without a success, the pose errors ``null`` without an estimator's episode);
+  ASTS, AS_L1, OSSR, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8; SR and
+  OSSR in percent, ASTS ``null`` without a success, OSSR ``null`` for records older than
+  ``one_shot``, the pose errors ``null`` without an estimator's episode);
   ``summary.csv``: the same rows (empty fields for ``null``).
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
   one per (terrain, object set); after each, where estimator policies ran, their pose error

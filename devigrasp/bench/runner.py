@@ -252,6 +252,7 @@ def execute(fn: Callable[[EpisodeSpec], EpisodeResult], spec: EpisodeSpec, entry
             "extra": dict(res.extra), "error": False,
             **_pose_fields(res),
             "phase_steps": None if res.phase_steps is None else {str(k): int(v) for k, v in res.phase_steps.items()},
+            "one_shot": None if res.one_shot is None else bool(res.one_shot),
         }
         _check_json(record)
         return record

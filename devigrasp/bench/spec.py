@@ -258,7 +258,8 @@ class EpisodeResult:
     (``bench.pose.POSE_FIELDS``, DESIGN §6), ``None`` where not measured; stored as top-level
     keys of the episode's record. phase_steps: steps per phase of a policy that has phases
     (the classical policy's ``approach``, ``align``, ``pregrasp``…), ``None`` otherwise; a
-    top-level key of the record too.
+    top-level key of the record too. one_shot: the episode succeeded without backing off
+    (OSSR, DESIGN §6), ``None`` where not tracked.
     """
 
     success: bool
@@ -277,6 +278,7 @@ class EpisodeResult:
     pose_err_approach_mm: float | None = None
     commits: int | None = None
     phase_steps: dict[str, int] | None = None
+    one_shot: bool | None = None
 
     def __post_init__(self) -> None:
         if self.as_l1 is None and self.actions is not None:
@@ -295,6 +297,8 @@ class EpisodeResult:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.commits is not None and self.commits < 0:
             raise ValueError(f"negative commits {self.commits}")
+        if self.one_shot and not self.success:
+            raise ValueError("a failed episode cannot be one-shot")
         if self.phase_steps is not None:
             if any(not isinstance(v, (int, np.integer)) or v < 0 for v in self.phase_steps.values()):
                 raise ValueError(f"phase_steps must count steps (ints >= 0), got {self.phase_steps}")
