@@ -6,7 +6,12 @@ library turns them into a world-frame target estimate that survives dropouts, oc
 and noisy depth. Here the "robot" is the analytic two-camera scene of
 ``perception.synthetic``; replace ``grab_frames`` with your driver.
 
-    python examples/perception_on_your_robot.py [--steps N] [--level difficult] [--estimator thm]
+    python examples/perception_on_your_robot.py [--steps N] [--level difficult] [--estimator thm] [--model]
+
+``--model``: the robot knows the object's mesh (here a sphere of the ball's radius), so each
+frame gives a pose measurement (``perception.estimate_pose``: the model's silhouette fitted to
+the mask, on the surface it rests on) instead of the visible surface's centre, and the
+estimator fuses those; the error is that of the object frame's origin (the ball's base).
 """
 
 from __future__ import annotations
@@ -19,7 +24,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from perception import LEVELS, CameraFrame, Degrader, DescriptorConfig, describe_view, make_estimator  # noqa: E402
+from perception import (  # noqa: E402
+    LEVELS,
+    CameraFrame,
+    Degrader,
+    DescriptorConfig,
+    ObjectModel,
+    describe_view,
+    estimate_pose,
+    make_estimator,
+)
 from perception.synthetic import BALL_SURFACE_OFFSET, BallScene  # noqa: E402
 
 
@@ -43,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--level", default="difficult", choices=list(LEVELS), help="synthetic degradation to add")
     p.add_argument("--estimator", default="thm", help="raw, ema, kalman or thm")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--model", action="store_true", help="fit the object's known model instead")
     a = p.parse_args(argv)
 
     scene = BallScene(seed=a.seed, steps=max(a.steps, 1))
@@ -53,13 +68,30 @@ def main(argv: list[str] | None = None) -> int:
     # half its depth extent, or 0 to track the visible surface.
     descriptor = DescriptorConfig(surface_offset=BALL_SURFACE_OFFSET * scene.radius)
     estimator = make_estimator(a.estimator, descriptor=descriptor)
+    model = support = None
+    if a.model:
+        # your object's mesh in its own frame (z up, z = 0 the face it rests on); here the ball
+        g = np.random.default_rng(a.seed)
+        sphere = g.normal(size=(400, 3))
+        sphere = scene.radius * sphere / np.linalg.norm(sphere, axis=1, keepdims=True) + [0, 0, scene.radius]
+        model = ObjectModel.from_pieces([sphere], name="ball")
+        truth = truth - [0.0, 0.0, scene.radius]  # the object frame's origin: the ball's base
+        support = float(truth[2])  # the height of what it rests on (your map, or estimate_support)
     previous: dict = {}
     errors = []
+    est = None
     for step in range(a.steps):
         t = step * scene.dt
         observations = []
         for frame in grab_frames(scene, step):
             frame, info = degrader.frame(frame, step)
+            if model is not None:
+                prior = None if est is None or not est.valid else (*est.position[:2], est.yaw or 0.0)
+                m = estimate_pose(frame, model, support, prior)
+                if m.valid:
+                    m = m.with_position(degrader.jitter(m.position, step, view=frame.view))
+                observations.append(m)
+                continue
             obs = describe_view(frame, previous.get(frame.view), config=descriptor)
             if obs.valid:
                 previous[frame.view] = obs
@@ -70,12 +102,14 @@ def main(argv: list[str] | None = None) -> int:
         if est.valid:
             errors.append(float(np.linalg.norm(est.position - truth)))
         if step % 10 == 0 or step == a.steps - 1:
-            views = " ".join(f"{o.view}:{'ok' if o.valid else '--'}({o.reliability:.2f})" for o in observations)
+            views = " ".join(f"{o.view}:{'ok' if o.valid else '--'}" + ("" if model else f"({o.reliability:.2f})")
+                             for o in observations)
             pos = "none" if est.position is None else np.array2string(est.position, precision=3)
             print(f"step {step:3d}  {views}  -> {pos} valid={est.valid} conf={est.confidence:.2f} age={est.age}")
     if errors:
         rmse = float(np.sqrt(np.mean(np.square(errors))))
-        print(f"{a.estimator} at {a.level}: RMSE {1000 * rmse:.1f} mm over {len(errors)}/{a.steps} valid steps")
+        how = "model pose fits" if model else "visible-surface points"
+        print(f"{a.estimator} at {a.level} ({how}): RMSE {1000 * rmse:.1f} mm over {len(errors)}/{a.steps} valid steps")
     else:
         print(f"{a.estimator} at {a.level}: no valid estimate in {a.steps} steps")
     return 0

@@ -39,3 +39,12 @@ def test_example_runs_short():
     out = subprocess.run([sys.executable, str(script), "--steps", "5"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "RMSE" in out.stdout
+
+
+def test_example_runs_short_with_the_objects_model():
+    script = ROOT / "examples" / "perception_on_your_robot.py"
+    out = subprocess.run([sys.executable, str(script), "--steps", "8", "--model", "--level", "none"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    rmse_mm = float(out.stdout.split("RMSE ")[1].split(" mm")[0])
+    assert "model pose fits" in out.stdout and rmse_mm < 5.0, out.stdout
