@@ -46,7 +46,10 @@ __all__ = [
     "DegradationInfo",
     "DegradationLevel",
     "Degrader",
+    "LEVEL_KEYS",
     "get_level",
+    "level_name",
+    "parse_level",
     "view_id",
 ]
 
@@ -149,15 +152,64 @@ LEVELS: Mapping[str, DegradationLevel] = {
 }
 
 
+#: Short keys of a custom level string (``parse_level``) -> ``DegradationLevel`` fields.
+LEVEL_KEYS: Mapping[str, str] = {
+    "depth": "depth_std", "dropout": "dropout_p", "occ_p": "occlusion_p", "occ_s": "occlusion_size",
+    "jitter": "jitter_std", "clip": "jitter_clip",
+}
+
+
+def parse_level(spec: str) -> DegradationLevel:
+    """A custom level from ``"k=v,k=v,…"``, optionally after a named level to start from:
+    ``"depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0.04,clip=0.07"``, or
+    ``"difficult,jitter=0"`` (``difficult`` without jitter). Keys: :data:`LEVEL_KEYS` (or the
+    field names themselves); unnamed operators are off."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise InvalidInputError(f"a custom level must be a non-empty 'k=v,…' string, got {spec!r}")
+    parts = [p.strip() for p in spec.split(",") if p.strip()]
+    base: dict = dataclasses.asdict(LEVELS["none"])
+    if parts and "=" not in parts[0]:
+        base = dataclasses.asdict(get_level(parts.pop(0)))
+    fields = {f.name for f in dataclasses.fields(DegradationLevel)} - {"depth_unit", "depth_range"}
+    for part in parts:
+        key, sep, value = part.partition("=")
+        key = key.strip().lower()
+        name = LEVEL_KEYS.get(key, key)
+        if not sep or name not in fields:
+            raise InvalidInputError(
+                f"bad custom level item {part!r} in {spec!r}: use k=v with k one of "
+                f"{', '.join(LEVEL_KEYS)} (or {', '.join(sorted(fields))}), after an optional level "
+                f"name ({', '.join(LEVELS)})")
+        try:
+            base[name] = float(value)
+        except ValueError:
+            raise InvalidInputError(f"custom level {spec!r}: {key} must be a number, got {value!r}") from None
+    return DegradationLevel(**base)
+
+
+def level_name(level: DegradationLevel) -> str:
+    """The name of a level: its :data:`LEVELS` name, else its canonical ``k=v,…`` string
+    (every short key, in :data:`LEVEL_KEYS` order) that :func:`parse_level` reads back."""
+    for name, known in LEVELS.items():
+        if known == level:
+            return name
+    return ",".join(f"{k}={getattr(level, f):g}" for k, f in LEVEL_KEYS.items())
+
+
 def get_level(level: str | DegradationLevel) -> DegradationLevel:
-    """A :class:`DegradationLevel` from itself or from its name in :data:`LEVELS`."""
+    """A :class:`DegradationLevel` from itself, its name in :data:`LEVELS`, or a custom
+    ``"k=v,…"`` string (:func:`parse_level`)."""
     if isinstance(level, DegradationLevel):
         return level
     if isinstance(level, str):
+        if "=" in level:
+            return parse_level(level)
         try:
             return LEVELS[level.lower()]
         except KeyError:
-            raise InvalidInputError(f"unknown degradation level {level!r}; choose one of {list(LEVELS)}") from None
+            raise InvalidInputError(
+                f"unknown degradation level {level!r}; choose one of {', '.join(LEVELS)}, or a custom "
+                f"'k=v,…' level with k one of {', '.join(LEVEL_KEYS)}") from None
     raise InvalidTypeError(f"level must be a DegradationLevel or a name in {list(LEVELS)}, got {level!r}")
 
 

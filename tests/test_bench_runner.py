@@ -437,3 +437,19 @@ def test_results_recorded_under_the_old_episode_function_path_still_resume(tmp_p
                                                               "max_steps": 150}, "runs": []}))
     info = update_run_json(tmp_path, {"episode_fn": DEFAULT_EPISODE_FN, "max_steps": 150}, {})
     assert info["fixed"]["episode_fn"] == DEFAULT_EPISODE_FN
+
+
+def test_custom_levels_are_validated_and_named_canonically():
+    cfg = config(levels="jitter=0.04,clip=0.07; difficult,jitter=0,clip=0;depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0.04,clip=0.07")
+    assert cfg.levels == ("depth=0,dropout=0,occ_p=0,occ_s=0,jitter=0.04,clip=0.07",
+                          "depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0,clip=0",
+                          "difficult")  # a custom level equal to a named one takes its name
+    with pytest.raises(BenchConfigError, match="occ_p"):
+        config(levels="jitter=0.04,occlusion=0.3")
+
+
+def test_the_level_flag_splits_custom_levels_on_semicolons():
+    from devigrasp.bench.cli import _levels
+
+    assert _levels("none,difficult") == ["none", "difficult"]
+    assert _levels("jitter=0.04,clip=0.07;hard") == ["jitter=0.04,clip=0.07", "hard"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from perception import INVALID_DEPTH, LEVELS, DegradationLevel, Degrader, InvalidInputError, InvalidTypeError
+from perception import INVALID_DEPTH, LEVELS, DegradationLevel, Degrader, InvalidInputError, InvalidTypeError, get_level
 
 H, W = 54, 96
 
@@ -248,3 +248,26 @@ def test_integer_masks_and_float_depth_dtypes_are_kept():
     for dt in (np.float16, np.float32, np.float64):
         mo, do, _ = deg.view((m * 255).astype(np.uint8), d.astype(dt), 0, 1)
         assert mo.dtype == np.bool_ and do.dtype == dt
+
+
+# ------------------------------------------------------------------------------ custom levels
+def test_a_custom_level_reads_its_keys_and_turns_the_rest_off():
+    from perception.degrade import LEVELS, level_name, parse_level
+
+    lv = parse_level("jitter=0.04, clip=0.07")
+    assert (lv.jitter_std, lv.jitter_clip, lv.depth_std, lv.dropout_p, lv.occlusion_p) == (0.04, 0.07, 0, 0, 0)
+    full = parse_level("depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0.04,clip=0.07")
+    assert full == LEVELS["difficult"] and level_name(full) == "difficult"
+    no_jitter = parse_level("difficult,jitter=0,clip=0")
+    assert no_jitter.dropout_p == 0.35 and no_jitter.jitter_std == 0
+    assert parse_level(level_name(no_jitter)) == no_jitter  # the canonical name reads back
+    assert get_level("difficult,jitter=0,clip=0") == no_jitter
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("depth=0.3,foo=1", "foo=1"), ("depth=abc", "must be a number"), ("dropout=1.5", "dropout_p"),
+    ("bogus,jitter=0", "bogus"), ("jitter", "unknown degradation level"),
+])
+def test_a_bad_custom_level_names_the_valid_keys(spec, words):
+    with pytest.raises(InvalidInputError, match=words):
+        get_level(spec)

@@ -115,7 +115,10 @@ class BenchConfig:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 - frozen
         put("policies", tuple(check_policy(p) for p in _names(self.policies, "policy")))
         levels = valid_levels()
-        put("levels", tuple(check_choice("level", v, levels) for v in _names(self.levels, "level")))
+        given = self.levels
+        if isinstance(given, str) and "=" in given:  # custom k=v,… levels are separated by ';'
+            given = given.split(";")
+        put("levels", tuple(dict.fromkeys(check_level(v, levels) for v in _names(given, "level"))))
         terrains = valid_terrains()
         put("terrains", tuple(check_choice("terrain", v, terrains) for v in _names(self.terrains, "terrain")))
         put("objects", canonical_objects(self.objects))
@@ -259,6 +262,19 @@ def execute(fn: Callable[[EpisodeSpec], EpisodeResult], spec: EpisodeSpec, entry
     except Exception as exc:  # noqa: BLE001 - QP failure, NaN, PyBullet error: recorded, run goes on
         return error_record(spec, entry, f"error:{type(exc).__name__}", f"{type(exc).__name__}: {exc}",
                             time.perf_counter() - t0, traceback.format_exc())
+
+
+def check_level(value: str, levels: Sequence[str]) -> str:
+    """A level's name: one of ``levels``, or a custom ``k=v,…`` level (``perception.parse_level``)
+    in its canonical form (a named level's name when it equals one)."""
+    if "=" not in value:
+        return check_choice("level", value, levels)
+    from perception.degrade import get_level, level_name  # noqa: PLC0415 - perception is slow to import
+
+    try:
+        return level_name(get_level(value))
+    except (ValueError, TypeError) as exc:
+        raise BenchConfigError(str(exc)) from None
 
 
 def _pose_fields(res: EpisodeResult) -> dict[str, Any]:

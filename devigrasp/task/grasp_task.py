@@ -45,7 +45,7 @@ import pybullet as pb
 from controllers import Command, RobotModel, WholeBodyController
 from controllers.command import gripper_torque
 from controllers.model import matrix_to_rpy, rpy_to_matrix
-from perception import LEVELS, Degrader, get_level
+from perception import Degrader, get_level
 
 from ..sim.bridge import ControlBridge
 from ..sim import World, WorldConfig
@@ -101,8 +101,10 @@ class TaskConfig:
     camera_height: int = 54
 
     def __post_init__(self):
-        if self.level not in LEVELS:
-            raise TaskError(f"unknown degradation level {self.level!r}; valid: {', '.join(LEVELS)}")
+        try:
+            get_level(self.level)
+        except (ValueError, TypeError) as exc:
+            raise TaskError(str(exc)) from None
         if self.arm not in ("qp", "dls"):
             raise TaskError(f"unknown arm controller {self.arm!r}; valid: qp, dls")
         if self.max_steps < 1 or self.ticks_per_step < 1 or self.hold_steps < 1:
