@@ -453,3 +453,27 @@ def test_the_level_flag_splits_custom_levels_on_semicolons():
 
     assert _levels("none,difficult") == ["none", "difficult"]
     assert _levels("jitter=0.04,clip=0.07;hard") == ["jitter=0.04,clip=0.07", "hard"]
+
+
+def test_a_real_two_episode_bench_through_ray_gives_the_process_pools_records(tmp_path):
+    """The simulator's own episode function as Ray tasks on a local cluster: the same records
+    as the process pool, episode for episode (only the clock differs)."""
+    ray = pytest.importorskip("ray")
+    cfg = BenchConfig(policies="oracle", levels="none", episodes=2, seeds="0", max_steps=20)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
+    try:
+        run_bench(cfg, tmp_path / "ray", ray="auto", quiet=True, report=False)
+    finally:
+        ray.shutdown()
+    run_bench(cfg, tmp_path / "pool", workers=2, quiet=True, report=False)
+
+    def outcome(records):
+        return {k: {f: v for f, v in r.items() if f not in ("timings", "extra")} for k, r in comparable(records).items()}
+
+    ray_records, pool_records = read_records(tmp_path / "ray"), read_records(tmp_path / "pool")
+    assert len(ray_records) == 2 and not any(r["error"] for r in ray_records)
+    assert outcome(ray_records) == outcome(pool_records)
+    assert ({r["key"]: r["extra"]["log"] for r in ray_records}
+            == {r["key"]: r["extra"]["log"] for r in pool_records})
+    assert all(r["steps"] == 20 and r["phase_steps"] for r in ray_records)  # real episodes ran
