@@ -82,3 +82,15 @@ def test_episode_results_refuse_phase_counts_beyond_the_episode():
         EpisodeResult(success=False, steps=5, failure_reason="timeout", phase_steps={"approach": 4, "align": 2})
     with pytest.raises(ValueError, match="ints"):
         EpisodeResult(success=False, steps=5, failure_reason="timeout", phase_steps={"approach": -1})
+
+
+def test_the_episode_perf_suite_times_every_phase_group_of_a_whole_episode():
+    from devigrasp.cli.perf import PHASE_GROUPS, episode_benchmarks
+
+    out = episode_benchmarks(episodes=(("ball_050", 4),))
+    assert out["bench.episode.count"] == 1 and out["bench.episode.successes"] in (0, 1)
+    assert out["bench.episode_step_ms"] > 0
+    for group in PHASE_GROUPS if out["bench.episode.successes"] else ("approach", "grasp"):
+        parts = [out[f"bench.episode.{group}.{k}_ms"] for k in ("physics", "control", "cameras", "policy")]
+        # each part is inside every step it was timed in, so its median is at most the step's
+        assert all(0 <= p <= out[f"bench.episode.{group}.step_ms"] for p in parts)

@@ -14,6 +14,10 @@ so a missing optional part (say, a package not built yet) is reported rather tha
   first 40 steps of an episode on flat ground (walking, then reaching), and its split
   ``bench.step_physics_ms``, ``bench.step_control_ms``, ``bench.step_cameras_ms``,
   ``bench.step_policy_ms`` (perception + planning); ``bench.episode_reset_ms``.
+- ``episodes``: six whole episodes (one per category, ``difficult``, ``thm``), every step
+  timed: ``bench.episode_step_ms`` and per phase group (approach, grasp, lift and hold) the
+  median step and its parts (``episode_benchmarks``). The walk of ``task`` is the cheap part
+  of an episode: contact in the grasp and the lift costs more physics.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ SUITES = {
     "controller": "devigrasp.cli.perf_controller:run_benchmarks",
     "bench": "devigrasp.bench.perf:run_benchmarks",
     "task": "devigrasp.cli.perf:task_benchmarks",
+    "episodes": "devigrasp.cli.perf:episode_benchmarks",
 }
 
 
@@ -97,6 +102,60 @@ def task_benchmarks(steps: int = 40) -> dict[str, float]:
     for k in ("physics", "control", "cameras", "policy"):
         out[f"bench.step_{k}_ms"] = float(np.median(rows[k]))
     out["bench.episode_reset_ms"] = reset_ms
+    return out
+
+
+EPISODES = (("mug_classic_090", 1), ("box_block_060", 2), ("tool_hammer_220", 3), ("ball_050", 4),
+            ("bowl_soup_140", 5), ("bottle_oval_250", 6))
+"""(object, seed) of the episode suite: one per category, flat ground, ``difficult``, ``thm``."""
+
+PHASE_GROUPS = {"approach": ("approach", "align", "wait"), "grasp": ("pregrasp", "grasp", "close", "retreat"),
+                "lift": ("lift", "hold")}
+"""The classical policy's phases, grouped as the episode suite reports them."""
+
+
+def episode_benchmarks(episodes=EPISODES) -> dict[str, float]:
+    """Whole benchmark episodes timed step by step: ``bench.episode_step_ms`` (median over
+    every step of every episode), and per phase group (``PHASE_GROUPS``) the median step and
+    its parts, ``bench.episode.<group>.{step,physics,control,cameras,policy}_ms``;
+    ``bench.episode.successes`` of ``bench.episode.count``."""
+    from ..bench.episode import get_task
+    from ..grasps import grasps_for
+    from ..policies import ClassicalGraspPolicy
+    from ..sim.objects import object_com
+
+    group_of = {p: g for g, ps in PHASE_GROUPS.items() for p in ps}
+    rows: dict[str, dict[str, list]] = {g: {k: [] for k in ("step", "physics", "control", "cameras", "policy")}
+                                       for g in PHASE_GROUPS}
+    every, wins = [], 0
+    for obj, seed in episodes:
+        task = get_task("flat", "difficult", obj)
+        obs = task.reset(seed, object_name=obj)
+        policy = ClassicalGraspPolicy("thm")
+        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+        for _ in range(task.config.max_steps):
+            before = dict(task.timings)
+            t0 = time.perf_counter()
+            a = policy.act(obs)
+            t1 = time.perf_counter()
+            res = task.step(a)
+            t2 = time.perf_counter()
+            obs = res.observation
+            g = rows[group_of.get(policy.phase.value, "grasp")]
+            g["step"].append((t2 - t0) * 1e3)
+            g["policy"].append((t1 - t0) * 1e3)
+            for k in ("physics", "control", "cameras"):
+                g[k].append(task.timings[f"{k}_ms"] - before[f"{k}_ms"])
+            every.append((t2 - t0) * 1e3)
+            if res.terminated or res.truncated:
+                wins += bool(res.success)
+                break
+    out = {"bench.episode_step_ms": float(np.median(every)), "bench.episode.count": float(len(episodes)),
+           "bench.episode.successes": float(wins)}
+    for g, parts in rows.items():
+        for k, v in parts.items():
+            if v:
+                out[f"bench.episode.{g}.{k}_ms"] = float(np.median(v))
     return out
 
 
