@@ -71,6 +71,24 @@ def sim_benchmarks(repeats: int = 50) -> dict[str, float]:
         world.close()
 
 
+_PARTS = ("step", "physics", "control", "cameras", "policy")
+
+
+def _timed_step(task, policy, obs) -> tuple:
+    """One high-level step of ``policy`` on ``task``: its result, and its wall time and parts
+    [ms] keyed by ``_PARTS``."""
+    before = dict(task.timings)
+    t0 = time.perf_counter()
+    a = policy.act(obs)
+    t1 = time.perf_counter()
+    res = task.step(a)
+    t2 = time.perf_counter()
+    times = {"step": (t2 - t0) * 1e3, "policy": (t1 - t0) * 1e3}
+    for k in ("physics", "control", "cameras"):
+        times[k] = task.timings[f"{k}_ms"] - before[f"{k}_ms"]
+    return res, times
+
+
 def task_benchmarks(steps: int = 40) -> dict[str, float]:
     from ..grasps import grasps_for
     from ..policies import ClassicalGraspPolicy
@@ -83,19 +101,12 @@ def task_benchmarks(steps: int = 40) -> dict[str, float]:
         reset_ms = (time.perf_counter() - t0) * 1e3
         policy = ClassicalGraspPolicy("thm")
         policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
-        rows = {k: [] for k in ("step", "physics", "control", "cameras", "policy")}
+        rows = {k: [] for k in _PARTS}
         for _ in range(steps):
-            before = dict(task.timings)
-            t0 = time.perf_counter()
-            a = policy.act(obs)
-            t1 = time.perf_counter()
-            res = task.step(a)
-            t2 = time.perf_counter()
+            res, times = _timed_step(task, policy, obs)
             obs = res.observation
-            rows["step"].append((t2 - t0) * 1e3)
-            rows["policy"].append((t1 - t0) * 1e3)
-            for k in ("physics", "control", "cameras"):
-                rows[k].append(task.timings[f"{k}_ms"] - before[f"{k}_ms"])
+            for k, v in times.items():
+                rows[k].append(v)
             if res.terminated or res.truncated:
                 break
     out = {"bench.high_level_step_ms": float(np.median(rows["step"]))}
@@ -125,8 +136,7 @@ def episode_benchmarks(episodes=EPISODES) -> dict[str, float]:
     from ..sim.objects import object_com
 
     group_of = {p: g for g, ps in PHASE_GROUPS.items() for p in ps}
-    rows: dict[str, dict[str, list]] = {g: {k: [] for k in ("step", "physics", "control", "cameras", "policy")}
-                                       for g in PHASE_GROUPS}
+    rows: dict[str, dict[str, list]] = {g: {k: [] for k in _PARTS} for g in PHASE_GROUPS}
     every, wins = [], 0
     for obj, seed in episodes:
         task = get_task("flat", "difficult", obj)
@@ -134,19 +144,12 @@ def episode_benchmarks(episodes=EPISODES) -> dict[str, float]:
         policy = ClassicalGraspPolicy("thm")
         policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
         for _ in range(task.config.max_steps):
-            before = dict(task.timings)
-            t0 = time.perf_counter()
-            a = policy.act(obs)
-            t1 = time.perf_counter()
-            res = task.step(a)
-            t2 = time.perf_counter()
+            res, times = _timed_step(task, policy, obs)
             obs = res.observation
-            g = rows[group_of.get(policy.phase.value, "grasp")]
-            g["step"].append((t2 - t0) * 1e3)
-            g["policy"].append((t1 - t0) * 1e3)
-            for k in ("physics", "control", "cameras"):
-                g[k].append(task.timings[f"{k}_ms"] - before[f"{k}_ms"])
-            every.append((t2 - t0) * 1e3)
+            g = rows[group_of.get(policy.phase.value, "grasp")]  # the phase the policy acted in
+            for k, v in times.items():
+                g[k].append(v)
+            every.append(times["step"])
             if res.terminated or res.truncated:
                 wins += bool(res.success)
                 break
