@@ -80,9 +80,8 @@ class LabConfig:
     overrides: tuple = ()
     """(field, value) pairs applied to every trial's profile (the sweeps)."""
     max_candidates: int = 64
-    score_weights: tuple = (0.3, 0.4, 0.2, 0.1)
-    """Candidate score weights of quality, top-down, clearance and nearness: the classical
-    policy's (``ClassicalConfig.w_quality`` …; a test holds them equal)."""
+    score_weights: tuple = GP.PLAN_WEIGHTS
+    """Candidate score weights of quality, top-down, clearance and nearness (``profiles.PLAN_WEIGHTS``)."""
     jaw_spinning_friction: float | None = None
     """Override the jaws' spinning friction (World: 0.002) for a physics study; None keeps it."""
 

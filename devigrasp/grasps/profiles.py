@@ -35,6 +35,10 @@ from ..sim import robot as R
 
 # The task's open command (``task.gripper_open_angle``): tip aperture 0.03 + 0.067·g, g ∈ [0, 1].
 _G_APERTURE0 = 0.03
+PLAN_WEIGHTS = (0.3, 0.4, 0.2, 0.1)
+"""Weights of a candidate's quality, top-down approach, clearance and nearness in a plan's
+score: the classical policy's (``ClassicalConfig.w_quality`` …) and the grasp lab's."""
+
 _G_APERTURE_SPAN = 0.067
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from ...grasps.profiles import PLAN_WEIGHTS
+
 CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
 
 JAWS_SHUT = 0.02
@@ -157,10 +159,12 @@ class ClassicalConfig:
     are widened fully; a millimetre-exact fit (clean views) grasps with the true-pose profile."""
     max_back_tilt: float = 0.17
     """Largest component of the approach axis pointing back at the robot (sin 10°)."""
-    w_quality: float = 0.3
-    w_top: float = 0.4
-    w_clear: float = 0.2
-    w_near: float = 0.1
+    w_quality: float = PLAN_WEIGHTS[0]
+    w_top: float = PLAN_WEIGHTS[1]
+    w_clear: float = PLAN_WEIGHTS[2]
+    w_near: float = PLAN_WEIGHTS[3]
+    """The plan's score weights of quality, top-down, clearance and nearness
+    (``grasps.profiles.PLAN_WEIGHTS``, which the grasp lab scores with too)."""
     w_turn: float = 0.3
     """The hand turns at most 0.06 rad per step: a candidate rolled 180° about its approach
     axis costs 52 steps of turning, more than ``max_reach_steps``."""
