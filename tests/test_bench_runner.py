@@ -449,10 +449,10 @@ def test_custom_levels_are_validated_and_named_canonically():
 
 
 def test_the_level_flag_splits_custom_levels_on_semicolons():
-    from devigrasp.bench.cli import _levels
+    from devigrasp.bench.spec import split_levels
 
-    assert _levels("none,difficult") == ["none", "difficult"]
-    assert _levels("jitter=0.04,clip=0.07;hard") == ["jitter=0.04,clip=0.07", "hard"]
+    assert split_levels("none,difficult") == ["none", "difficult"]
+    assert split_levels("jitter=0.04,clip=0.07;hard") == ["jitter=0.04,clip=0.07", "hard"]
 
 
 def test_a_real_two_episode_bench_through_ray_gives_the_process_pools_records(tmp_path):

@@ -16,6 +16,7 @@ from .spec import (
     BenchConfigError,
     BenchError,
     is_learned,
+    split_levels,
 )
 
 
@@ -38,12 +39,6 @@ def _csv(value: str) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()]
 
 
-def _levels(value: str) -> list[str]:
-    """Level names split on commas; with a custom ``k=v,…`` level among them, on semicolons."""
-    sep = ";" if "=" in value else ","
-    return [v.strip() for v in value.split(sep) if v.strip()]
-
-
 # ---------------------------------------------------------------------------- devigrasp bench
 
 
@@ -53,7 +48,7 @@ def _bench_add(parser: argparse.ArgumentParser) -> None:
     policies = ", ".join(CLASSICAL_POLICIES + LEARNED_POLICIES) + ", teacher-<estimator>, student-<variant>, student-ga-<variant>"
     g = parser.add_argument_group("episodes (one per policy × level × terrain × seed × index)")
     g.add_argument("--policy", type=_csv, default=["thm"], metavar="P[,P…]", help=f"{policies} (default thm)")
-    g.add_argument("--level", type=_levels, default=["difficult"], metavar="L[,L…]",
+    g.add_argument("--level", type=split_levels, default=["difficult"], metavar="L[,L…]",
                    help=f"{', '.join(_FALLBACK_LEVELS)} (default difficult), or a custom level "
                         "'depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0.04,clip=0.07' (keys left "
                         "out are off; may start from a level: 'difficult,jitter=0'; several: separate "

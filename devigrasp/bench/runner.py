@@ -67,6 +67,7 @@ from .spec import (
     object_entries,
     object_order,
     objects_label,
+    split_levels,
     valid_levels,
     valid_terrains,
 )
@@ -115,9 +116,7 @@ class BenchConfig:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 - frozen
         put("policies", tuple(check_policy(p) for p in _names(self.policies, "policy")))
         levels = valid_levels()
-        given = self.levels
-        if isinstance(given, str) and "=" in given:  # custom k=v,… levels are separated by ';'
-            given = given.split(";")
+        given = split_levels(self.levels) if isinstance(self.levels, str) else self.levels
         put("levels", tuple(dict.fromkeys(check_level(v, levels) for v in _names(given, "level"))))
         terrains = valid_terrains()
         put("terrains", tuple(check_choice("terrain", v, terrains) for v in _names(self.terrains, "terrain")))

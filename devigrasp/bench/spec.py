@@ -84,6 +84,13 @@ class EpisodeFunctionError(BenchError):
 # ------------------------------------------------------------------------------- valid names
 
 
+def split_levels(value: str) -> list[str]:
+    """Level names from one string: split on commas, or on semicolons when a custom ``k=v,…``
+    level is among them."""
+    sep = ";" if "=" in value else ","
+    return [v.strip() for v in value.split(sep) if v.strip()]
+
+
 def valid_levels() -> tuple[str, ...]:
     """Degradation levels, from ``perception.LEVELS`` (the literal DESIGN §5 list if it fails)."""
     try:
