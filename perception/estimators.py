@@ -27,7 +27,7 @@ from .descriptor import DEFAULT_CONFIG, DescriptorConfig, ViewObservation, descr
 from .errors import InvalidInputError, InvalidTypeError
 from .frame import CameraFrame
 from .memory import TargetRecovery
-from .pose import PoseMeasurement
+from .pose import PoseMeasurement, symmetry_period
 
 __all__ = [
     "ESTIMATORS",
@@ -60,7 +60,7 @@ class TargetEstimate:
         source: which hypothesis produced it (``"current"``, ``"hold"``, ``"filter"``,
             ``"coast"``, ``"recovery"``, ``"none"``).
         yaw: fused yaw [rad] of the object about the vertical, modulo its symmetry, when
-            the estimator was fed :class:`~perception.pose.PoseMeasurement`\ s (else None);
+            the estimator was fed :class:`~perception.pose.PoseMeasurement` objects (else None);
             yaw_std: its standard deviation [rad].
     """
 
@@ -174,13 +174,18 @@ def pose_observation(m: PoseMeasurement) -> ViewObservation:
     ``ViewObservation.covariance`` (the Kalman filter adds it to its R)."""
     if not m.valid or m.position is None:
         return ViewObservation.missing(m.view, m.time)
-    area = 1.0 - math.exp(-m.n_pixels / DEFAULT_CONFIG.area_scale)
-    fit = 1.0 / (1.0 + (m.residual / POSE_RESIDUAL_SCALE) ** 2)
-    rho = float(area * fit * (0.5 + 0.5 * min(1.0, max(0.0, m.coverage))))
     cov = None if m.covariance is None else np.asarray(m.covariance)[:3, :3]
-    return ViewObservation(view=m.view, time=m.time, tau=np.zeros(3), reliability=rho, valid=True,
+    return ViewObservation(view=m.view, time=m.time, tau=np.zeros(3), reliability=pose_reliability(m), valid=True,
                            point=np.asarray(m.position, float), n_mask=m.n_pixels, n_valid=m.n_pixels,
                            covariance=cov)
+
+
+def pose_reliability(m: PoseMeasurement) -> float:
+    """Reliability in [0, 1] of a valid pose measurement: its pixels (as the descriptor's area
+    term), its fit (½ at ``POSE_RESIDUAL_SCALE``) and its silhouette coverage."""
+    area = 1.0 - math.exp(-m.n_pixels / DEFAULT_CONFIG.area_scale)
+    fit = 1.0 / (1.0 + (m.residual / POSE_RESIDUAL_SCALE) ** 2)
+    return float(area * fit * (0.5 + 0.5 * min(1.0, max(0.0, m.coverage))))
 
 
 POSE_RESIDUAL_SCALE = 0.005
@@ -209,7 +214,7 @@ class YawTrack:
             if self.started and mode == "filter":
                 self._info = 1.0 / (1.0 / max(self._info, 1e-12) + self.q)
             return
-        period = measurements[0].symmetry and _period(measurements[0].symmetry)
+        period = symmetry_period(measurements[0].symmetry)
         if not period:
             self.started, self.value, self.std = True, 0.0, 0.0
             return
@@ -217,7 +222,7 @@ class YawTrack:
         vec, info = np.zeros(2), 0.0
         for m in measurements:
             var = max(float(m.covariance[3, 3]) if m.covariance is not None else 0.1, 1e-4)
-            w = pose_observation(m).reliability / var
+            w = pose_reliability(m) / var
             vec += w * np.array([math.cos(k * m.yaw), math.sin(k * m.yaw)])
             info += w
         if info <= 0:
@@ -234,12 +239,6 @@ class YawTrack:
         self.started = True
         self.value = math.atan2(self._v[1], self._v[0]) / k
         self.std = min(self.max_std, math.sqrt(1.0 / max(self._info, 1e-12)))
-
-
-def _period(symmetry: str) -> float:
-    from .pose import symmetry_period
-
-    return symmetry_period(symmetry)
 
 
 def _fuse(valid: list[ViewObservation], weighting: str) -> tuple[np.ndarray, float]:

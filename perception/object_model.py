@@ -10,7 +10,6 @@ from typing import Sequence
 
 import numpy as np
 
-from . import _validate as _v
 from .errors import InvalidInputError, PerceptionError
 
 SYMMETRIES = ("none", "180", "90", "free")

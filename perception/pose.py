@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from . import _validate as _v
-from .errors import InvalidInputError, InvalidTypeError, PerceptionError
+from .errors import InvalidInputError, InvalidTypeError
 from .frame import CameraFrame
 from .object_model import SYMMETRIES, ObjectModel, PoseError, pose_error, symmetry_period
 from .pose_fit import (
@@ -176,7 +176,7 @@ def estimate_pose(frames, model: ObjectModel, support: SupportPlane | float | No
             p = _view_constraints(f, model, z0, c, offset, clean[id(f)])
             if p is None:
                 continue
-            offset += p[5]
+            offset += p.n_rays
             parts.append(p)
         fit = _Fit(parts, model, period == 0.0) if parts else None
         return fit if fit is not None and fit.starts.size >= _MIN_PIXELS else None

@@ -21,46 +21,39 @@ symmetric model, one for a model free about the vertical).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from . import _validate as _v
 from .frame import CameraFrame
 from .object_model import ObjectModel
 from .support import _rays, _valid_depth
 
 
-@dataclass
-class _Constraints:
-    """Per (ray, slice) crossings of one or several frames at the support height."""
+class _ViewRays(NamedTuple):
+    """One frame's samples along its pixel rays, for an object base at a support height."""
 
-    W: np.ndarray  # (N, 2) world xy of the crossing
-    k: np.ndarray  # (N,) slice index
-    ray: np.ndarray  # (N,) ray id (hit entries only meaningful)
-    hit: np.ndarray  # (N,) bool: a target ray's crossing (else a free-space crossing)
-    delta: np.ndarray  # (N,) [m] half a pixel's footprint at the crossing
-    n_hit_rays: int
-    surf_W: np.ndarray  # (M, 2) target depth points' world xy
-    surf_k: np.ndarray  # (M,)
-    surf_delta: np.ndarray
+    W: np.ndarray  # (N, 2) world xy of each sample
+    k: np.ndarray  # (N,) the model slice at its height
+    ray: np.ndarray  # (N,) ray id, offset to be unique across the frames of one fit
+    hit: np.ndarray  # (N,) bool: on a target ray (else a free-space sample)
+    delta: np.ndarray  # (N,) [m] half a pixel's footprint at the sample
+    n_rays: int  # rays of this frame (the next frame's ray ids start after them)
+    surface: np.ndarray  # (M, 3) clean target depth points (x, y, height above the support)
+    n_target: int  # target rays
 
 
 def _view_constraints(f: CameraFrame, model: ObjectModel, z0: float, centre: np.ndarray,
                       ray_offset: int, use_depth: bool):
-    """Crossings of one frame's rays with the model's slices, for an object base at height
-    ``z0`` near the world xy ``centre`` (which bounds the rays considered)."""
+    """Samples along one frame's pixel rays where they pass within the model's reach of the
+    world xy ``centre``, for an object base at height ``z0``."""
     import cv2
 
     mask = f.mask
     ok = _valid_depth(f.depth)
-    T = f.T_world_camera
-    cam = T[:3, 3]
-    R = T[:3, :3]
+    cam = f.T_world_camera[:3, 3]
     fx = float(f.K[0, 0])
-    H, W = mask.shape
     heights = model._heights
-    zs = z0 + heights
     reach = model.radius + 0.05
     # pixels near the target: the mask, and a band around it that shows what lies behind
     m8 = mask.astype(np.uint8)
@@ -133,7 +126,7 @@ def _view_constraints(f: CameraFrame, model: ObjectModel, z0: float, centre: np.
         inb &= np.hypot(P[:, 0] - centre[0], P[:, 1] - centre[1]) < reach
         surf = P[inb]
     n_target = int(np.count_nonzero(is_mask))
-    return (Wxy, k_idx, r_idx + ray_offset, hit, delta, u.size, surf, n_target)
+    return _ViewRays(Wxy, k_idx, r_idx + ray_offset, hit, delta, u.size, surf, n_target)
 
 
 def _depth_is_clean(f: CameraFrame) -> bool:
@@ -151,8 +144,8 @@ _ROBUST_SCALE = 0.02
 """[m] constraint violations beyond this weigh less (Cauchy): a stray segment or a wrong
 background reading cannot drag the fit."""
 _GOOD_FIT = 0.001
-"""[m] RMS constraint violation of a fit that ends the search over starts: wrong minima of
-a bottle or a screwdriver seen alone score 2–3 mm, the truth under 1 mm."""
+"""[m] RMS constraint violation of a fit that ends the search over starts: the true pose
+fits under it, the wrong minima of a footprint seen from one view fit a few times worse."""
 _GOOD_PRIOR_FIT = 0.003
 """[m] ... and of a fit from the prior (last step's estimate) that needs no flip; twice this
 and the search starts over (a poorer fit still measures, with a lower reliability)."""
@@ -171,11 +164,12 @@ class _Fit:
     def __init__(self, parts, model: ObjectModel, free_yaw: bool):
         self.model = model
         self.free_yaw = free_yaw
-        W, k, ray, hit, delta = (np.concatenate([p[i] for p in parts]) for i in range(5))
+        W, k, ray, hit, delta = (np.concatenate([getattr(p, name) for p in parts])
+                                 for name in ("W", "k", "ray", "hit", "delta"))
         order = np.flatnonzero(hit)
         self._set(np.concatenate([order, np.flatnonzero(~hit)]), W, k, delta, ray, order.size)
         # target depth points (x, y, height above the support): they lie on the surface
-        self.sP = np.concatenate([p[6] for p in parts]) if parts else np.zeros((0, 3))
+        self.sP = np.concatenate([p.surface for p in parts]) if parts else np.zeros((0, 3))
 
     def _set(self, idx, W, k, delta, ray, n_hit):
         self.W, self.k, self.delta = W[idx], k[idx], delta[idx]
