@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 from pathlib import Path
 
@@ -68,6 +69,13 @@ DETECTED_SYMMETRY = {
 
 def _xfail(reason: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
+
+
+def _cells(xfails, *axes):
+    """Test parameters over the product of ``axes``, a strict xfail on the cells ``xfails`` names."""
+    for cell in itertools.product(*axes):
+        reason = xfails.get(cell)
+        yield pytest.param(*cell, marks=_xfail(reason) if reason else (), id="-".join(cell))
 
 
 # ---------------------------------------------------------------------------------- bounds
@@ -282,16 +290,7 @@ def measured(fs, models):
 
 
 # ------------------------------------------------------------------ 1. recorded, level none
-def _none_params():
-    for mode in MODES:
-        for cat in CATEGORIES:
-            for view in VIEWS:
-                reason = XFAIL_NONE.get((mode, cat, view))
-                yield pytest.param(mode, cat, view, marks=_xfail(reason) if reason else (),
-                                   id=f"{mode}-{cat}-{view}")
-
-
-@pytest.mark.parametrize("mode,category,view", list(_none_params()))
+@pytest.mark.parametrize("mode,category,view", list(_cells(XFAIL_NONE, MODES, CATEGORIES, VIEWS)))
 def test_recorded_pose_error_level_none(measured, mode, category, view):
     cell = cells(measured("none", mode))[(category, view)]
     pos_bound, yaw_bound = BOUNDS_NONE[mode][(category, view)]
@@ -312,14 +311,7 @@ def test_prior_helps_and_clean_depth_helps(measured):
 
 
 # ----------------------------------------------------------- 2. half the silhouette removed
-def _half_params():
-    for mode in MODES:
-        for cat in CATEGORIES:
-            reason = XFAIL_HALF.get((mode, cat))
-            yield pytest.param(mode, cat, marks=_xfail(reason) if reason else (), id=f"{mode}-{cat}")
-
-
-@pytest.mark.parametrize("mode,category", list(_half_params()))
+@pytest.mark.parametrize("mode,category", list(_cells(XFAIL_HALF, MODES, CATEGORIES)))
 def test_half_silhouette_removed(measured, mode, category):
     cell = cells(measured("half", mode), by_view=False)[category]
     pos_bound, yaw_bound = BOUNDS_HALF[mode][category]
@@ -349,14 +341,7 @@ def test_removed_half_says_nothing_while_seen_background_pushes(fs, models):
 
 
 # ------------------------------------------------------------------- 3. 30 % depth noise
-def _difficult_params():
-    for mode in MODES:
-        for cat in CATEGORIES:
-            reason = XFAIL_DIFFICULT.get((mode, cat))
-            yield pytest.param(mode, cat, marks=_xfail(reason) if reason else (), id=f"{mode}-{cat}")
-
-
-@pytest.mark.parametrize("mode,category", list(_difficult_params()))
+@pytest.mark.parametrize("mode,category", list(_cells(XFAIL_DIFFICULT, MODES, CATEGORIES)))
 def test_difficult_level_depth_noise(measured, mode, category):
     cell = cells(measured("difficult", mode), by_view=False)[category]
     pos_bound, yaw_bound = BOUNDS_DIFFICULT[mode][category]
