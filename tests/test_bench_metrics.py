@@ -42,6 +42,45 @@ def test_aggregate_by_hand():
     assert agg["AS_L1"] == pytest.approx(0.4)
 
 
+@pytest.mark.parametrize("k, n, lo, hi", [
+    (21, 30, 52.124, 83.335),   # 70 % of 30: the ±16 a reader should see
+    (1, 10, 1.788, 40.415),     # Wilson's textbook example
+    (0, 10, 0.0, 27.753),       # not empty at 0 successes
+    (10, 10, 72.247, 100.0),
+    (2, 4, 15.004, 84.996),     # symmetric about 50 %
+])
+def test_wilson_interval_known_values(k, n, lo, hi):
+    from devigrasp.bench.metrics import wilson
+
+    got = wilson(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-3)
+    assert got[0] <= 100 * k / n <= got[1]
+
+
+def test_wilson_interval_matches_scipy_and_refuses_bad_counts():
+    from scipy.stats import binomtest
+
+    from devigrasp.bench.metrics import wilson
+
+    for n in (1, 3, 30, 500):
+        for k in sorted({0, 1, n // 3, n // 2, n - 1, n}):
+            ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            assert wilson(k, n) == pytest.approx((100 * ci.low, 100 * ci.high), abs=1e-9)
+    assert wilson(0, 0) == (None, None)
+    with pytest.raises(ValueError, match=r"in \[0, n=3\]"):
+        wilson(4, 3)
+
+
+def test_aggregate_and_summary_carry_the_sr_interval():
+    agg = aggregate([rec(True, 40)] * 21 + [rec(False, 150)] * 8 + [rec(False, 0, error=True)])
+    assert agg["SR"] == pytest.approx(70.0)
+    assert (agg["SR_lo"], agg["SR_hi"]) == pytest.approx((52.124, 83.335), abs=1e-3)  # errored: a failure
+    assert aggregate([])["SR_lo"] is None and aggregate([])["SR_hi"] is None
+    row = summarize([rec(True, 40), rec(False, 150)])[0]
+    assert list(row)[5:8] == ["SR", "SR_lo", "SR_hi"]
+    assert (row["SR_lo"], row["SR_hi"]) == pytest.approx((9.453, 90.547), abs=1e-3)
+
+
 def test_aggregate_without_success_or_episodes():
     agg = aggregate([rec(False, 150), rec(False, 90)])
     assert agg["SR"] == 0.0 and agg["ASTS"] is None and agg["AES"] == pytest.approx(120.0)
@@ -116,7 +155,7 @@ def test_report_paired_section(tmp_path):
     records = [ep("student", 0, i, i < 2, 100) for i in range(4)] + [ep("thm", 0, i, i > 0, 110) for i in range(4)]
     text = render_paired(records, "thm", ["student", "thm"])
     assert "## Paired against thm — level difficult, terrain flat, objects seen" in text
-    assert "| student | 4 | 50.0 | 75.0 | 1 | 2 | 1.000 | 1 | 100.0 | 110.0 | 1 / 0 |" in text
+    assert "| student | 4 | 50.0 [15–85] | 75.0 [30–95] | 1 | 2 | 1.000 | 1 | 100.0 | 110.0 | 1 / 0 |" in text
     with pytest.raises(ValueError, match="policies present: student, thm"):
         render_paired(records, "oracle", ["student", "thm"])
 

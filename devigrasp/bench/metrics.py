@@ -1,6 +1,7 @@
 """DeViGrasp-Bench metrics (DESIGN §6), per episode and aggregated.
 
-- SR: successful episodes / episodes, in percent.
+- SR: successful episodes / episodes, in percent, with its 95 % Wilson score interval
+  (``SR_lo``, ``SR_hi``, in percent; ``wilson``): 21 of 30 is 70.0 [52.1, 83.3].
 - AES: mean episode length in high-level steps over all episodes.
 - ASTS: mean length over successful episodes (``None`` when there is none).
 - AS-L1: mean over episodes of the per-episode mean ‖a_t − a_{t−1}‖₁ of consecutive
@@ -37,7 +38,7 @@ import numpy as np
 CELL_FIELDS = ("policy", "level", "terrain", "objects")
 """A summary row is one (policy, level, terrain, objects) cell, pooled over seeds."""
 
-SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "AES", "ASTS", "AS_L1",
+SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "SR_lo", "SR_hi", "AES", "ASTS", "AS_L1",
                   "OSSR", "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Keys of a ``summary.json`` row, in order (DESIGN §8)."""
 
@@ -64,8 +65,30 @@ def as_l1(actions: np.ndarray | Sequence[Sequence[float]]) -> float:
     return float(np.abs(np.diff(a, axis=0)).sum(axis=1).mean())
 
 
+Z95 = 1.959963984540054
+"""The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float] | tuple[None, None]:
+    """The Wilson score interval of a binomial proportion, in percent: ``(lo, hi)``.
+
+    Unlike the normal approximation it stays inside [0, 100] and is not empty at 0 or n
+    successes (0 of 10: [0, 27.8]). ``(None, None)`` for ``n == 0``; ``ValueError`` unless
+    ``0 <= successes <= n``.
+    """
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n={n}], got {successes}")
+    if n == 0:
+        return None, None
+    p, z2 = successes / n, z * z
+    center = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    lo = 0.0 if successes == 0 else 100.0 * (center - half)
+    return lo, 100.0 if successes == n else 100.0 * (center + half)
+
+
 def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """``episodes``, ``errors``, ``SR`` [%], ``AES``, ``ASTS``, ``AS_L1``, ``OSSR`` [%] and the medians
+    """``episodes``, ``errors``, ``SR`` [%] and its 95 % Wilson interval ``SR_lo``, ``SR_hi``, ``AES``, ``ASTS``, ``AS_L1``, ``OSSR`` [%] and the medians
     ``POSE_METRICS`` of some episode records.
 
     Every value is ``None`` where there is nothing to average (no episode, no success, only
@@ -75,10 +98,13 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     ok = [r for r in recs if not r.get("error")]
     wins = [r for r in ok if r["success"]]
     l1 = [r["as_l1"] for r in ok if r.get("as_l1") is not None]
+    lo, hi = wilson(len(wins), len(recs))
     return {
         "episodes": len(recs),
         "errors": len(recs) - len(ok),
         "SR": 100.0 * len(wins) / len(recs) if recs else None,
+        "SR_lo": lo,
+        "SR_hi": hi,
         "AES": float(np.mean([r["steps"] for r in ok])) if ok else None,
         "ASTS": float(np.mean([r["steps"] for r in wins])) if wins else None,
         "AS_L1": float(np.mean(l1)) if l1 else None,
@@ -153,7 +179,8 @@ def sign_test(wins: int, losses: int) -> float:
 def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> dict[str, Any]:
     """``policy`` against ``baseline`` on the episodes both ran (``EPISODE_FIELDS``).
 
-    Returns ``episodes`` (shared), ``SR`` and ``baseline_SR`` [%] on them, ``won`` (episodes
+    Returns ``episodes`` (shared), ``SR`` and ``baseline_SR`` [%] on them (``SR_ci`` and
+    ``baseline_SR_ci``: their ``wilson`` intervals), ``won`` (episodes
     ``policy`` succeeds in and ``baseline`` fails), ``lost`` (the reverse), ``p`` (``sign_test``
     of won against lost), ``both`` (episodes both succeed in), ``faster`` and ``slower`` (of
     those, where ``policy`` takes fewer or more steps), ``steps`` and ``baseline_steps`` (their
@@ -187,6 +214,7 @@ def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> 
     return {
         "policy": policy, "baseline": baseline, "episodes": n,
         "SR": 100.0 * wins_a / n if n else None, "baseline_SR": 100.0 * wins_b / n if n else None,
+        "SR_ci": wilson(wins_a, n), "baseline_SR_ci": wilson(wins_b, n),
         "won": won, "lost": lost, "p": sign_test(won, lost),
         "both": len(both), "faster": faster, "slower": slower,
         "steps": float(np.median([x for x, _ in both])) if both else None,

@@ -2,9 +2,9 @@
 
 Writes, from ``DIR/episodes.jsonl``:
 
-- ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, AES,
-  ASTS, AS_L1, OSSR, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8; SR and
-  OSSR in percent, ASTS ``null`` without a success, OSSR ``null`` for records older than
+- ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, SR_lo,
+  SR_hi, AES, ASTS, AS_L1, OSSR, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8;
+  SR, its 95 % Wilson interval ``SR_lo``–``SR_hi`` and OSSR in percent, ASTS ``null`` without a success, OSSR ``null`` for records older than
   ``one_shot``, the pose errors ``null`` without an estimator's episode);
   ``summary.csv``: the same rows (empty fields for ``null``).
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
@@ -13,7 +13,7 @@ Writes, from ``DIR/episodes.jsonl``:
   complex-terrain layout (policy × terrain) for each level
   run on more than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
-  Best value per column in bold. With ``paired=BASELINE``, a last section compares every other
+  Best value per column in bold; each SR followed by its interval, ``70.0 [52–83]``. With ``paired=BASELINE``, a last section compares every other
   policy with ``BASELINE`` episode by episode (``metrics.paired``: shared episodes, SR of each,
   episodes won and lost, the sign test's p, speed where both succeed), per (level, terrain,
   object set).
@@ -85,6 +85,23 @@ def _bold_best(cells: list[list[float | None]], metrics: Sequence[tuple[str, int
     return out
 
 
+def _interval(row: Mapping[str, Any] | None) -> str:
+    """`` [lo–hi]``: a row's 95 % Wilson interval of SR in whole percent ('' without one)."""
+    if not row or row.get("SR_lo") is None or row.get("SR_hi") is None:
+        return ""
+    return f" [{row['SR_lo']:.0f}–{row['SR_hi']:.0f}]"
+
+
+def _cells(rows: list[list[Mapping[str, Any] | None]], metrics: Sequence[tuple[str, int, Any]]) -> list[list[str]]:
+    """``_bold_best`` of the metrics of column-major summary rows (``None``: no such cell),
+    each SR followed by its interval."""
+    out = _bold_best([[(r or {}).get(m) for r in col] for col, (m, _, _) in zip(rows, metrics)], metrics)
+    for j, (col, (m, _, _)) in enumerate(zip(rows, metrics)):
+        if m == "SR":
+            out[j] = [s + _interval(r) if s != "–" else s for s, r in zip(out[j], col)]
+    return out
+
+
 def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
@@ -93,8 +110,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] | None = None) -> str:
     """``table.md`` from summary rows (see the module docstring for its sections)."""
     lines = ["# DeViGrasp-Bench results", "",
-             "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent; "
-             "pooled over seeds. Best per column in bold.", ""]
+             "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
+             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold.", ""]
     by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows}
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     levels = list(dict.fromkeys(r["level"] for r in rows))
@@ -104,8 +121,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
         pols = [p for p in policies if any((p, lvl, terrain, objects) in by for lvl in lv)]
         lines += [f"## Visual degradation — terrain {terrain}, objects {objects_label(objects)}", ""]
         header = ["Policy"] + [f"{lvl.capitalize()} {_HEAD[m]}" for lvl in lv for m, _, _ in _METRICS]
-        cols = [[by.get((p, lvl, terrain, objects), {}).get(m) for p in pols] for lvl in lv for m, _, _ in _METRICS]
-        body = _bold_best(cols, [x for _ in lv for x in _METRICS])
+        cols = [[by.get((p, lvl, terrain, objects)) for p in pols] for lvl in lv for _ in _METRICS]
+        body = _cells(cols, [x for _ in lv for x in _METRICS])
         lines += _md_table(header, [[p] + [body[j][i] for j in range(len(cols))] for i, p in enumerate(pols)])
         counts = sorted({by[k]["episodes"] for k in by if k[2:] == (terrain, objects)})
         lines += ["", f"Episodes per cell: {', '.join(map(str, counts))}.", ""]
@@ -117,8 +134,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
                 continue
             lines += [f"## Terrains — level {level}, objects {objects_label(objects)}", ""]
             entries = [(p, t) for p in policies for t in terrains if (p, level, t, objects) in by]
-            cols = [[by[(p, level, t, objects)][m] for p, t in entries] for m, _, _ in _METRICS]
-            body = _bold_best(cols, _METRICS)
+            cols = [[by[(p, level, t, objects)] for p, t in entries] for _ in _METRICS]
+            body = _cells(cols, _METRICS)
             lines += _md_table(["Policy", "Terrain"] + [_HEAD[m] for m, _, _ in _METRICS],
                                [[p, _TERRAIN_NAMES.get(t, t)] + [c[i] for c in body] for i, (p, t) in enumerate(entries)])
             lines.append("")
@@ -129,8 +146,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
                 continue
             pols.sort(key=lambda p: list(ABLATION_ROWS).index(p) if p in ABLATION_ROWS else len(ABLATION_ROWS))
             lines += [f"## Ablation — level {level}, terrain {terrain}, objects {objects_label(objects)}", ""]
-            cols = [[by[(p, level, terrain, objects)][m] for p in pols] for m, _, _ in _METRICS]
-            body = _bold_best(cols, _METRICS)
+            cols = [[by[(p, level, terrain, objects)] for p in pols] for _ in _METRICS]
+            body = _cells(cols, _METRICS)
             lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in _METRICS],
                                [[f"{ABLATION_ROWS[p]} ({p})" if p in ABLATION_ROWS else p] + [c[i] for c in body]
                                 for i, p in enumerate(pols)])
@@ -223,7 +240,8 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
         lines += _md_table(
             ["Policy", "Episodes", "SR (%)", f"{baseline} SR (%)", "Won", "Lost", "p", "Both succeed",
              "Median steps", f"{baseline} median steps", "Faster / slower"],
-            [[r["policy"], str(r["episodes"]), _fmt(r["SR"], 1), _fmt(r["baseline_SR"], 1), str(r["won"]),
+            [[r["policy"], str(r["episodes"]), _fmt(r["SR"], 1) + _interval(dict(zip(("SR_lo", "SR_hi"), r["SR_ci"]))),
+              _fmt(r["baseline_SR"], 1) + _interval(dict(zip(("SR_lo", "SR_hi"), r["baseline_SR_ci"]))), str(r["won"]),
               str(r["lost"]), f"{r['p']:.3f}" if r["p"] >= 0.001 else "< 0.001", str(r["both"]),
               _fmt(r["steps"], 1), _fmt(r["baseline_steps"], 1), f"{r['faster']} / {r['slower']}"] for r in rows])
         lines.append("")
