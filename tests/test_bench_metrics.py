@@ -77,7 +77,8 @@ def test_aggregate_and_summary_carry_the_sr_interval():
     assert (agg["SR_lo"], agg["SR_hi"]) == pytest.approx((52.124, 83.335), abs=1e-3)  # errored: a failure
     assert aggregate([])["SR_lo"] is None and aggregate([])["SR_hi"] is None
     row = summarize([rec(True, 40), rec(False, 150)])[0]
-    assert list(row)[5:8] == ["SR", "SR_lo", "SR_hi"]
+    keys = list(row)
+    assert keys[keys.index("SR"):keys.index("SR") + 3] == ["SR", "SR_lo", "SR_hi"]
     assert (row["SR_lo"], row["SR_hi"]) == pytest.approx((9.453, 90.547), abs=1e-3)
 
 

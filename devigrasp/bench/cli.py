@@ -55,6 +55,9 @@ def _bench_add(parser: argparse.ArgumentParser) -> None:
                         "them with ';')")
     g.add_argument("--terrain", type=_csv, default=["flat"], metavar="T[,T…]",
                    help=f"{', '.join(valid_terrains())} (default flat)")
+    g.add_argument("--motion", type=_csv, default=["static"], metavar="M[,M…]",
+                   help="table motion: static, dq1 (sideways up to 0.15 m/s, half the episodes turning), "
+                        "dq2 (0.15-0.30 m/s) (default static; moving tables need flat or rough ground)")
     g.add_argument("--objects", default="seen", metavar="seen|unseen|PATH",
                    help="library split, or a .urdf/.obj/.stl file or a directory of them (default seen)")
     g.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes per cell and seed (default 10)")
@@ -84,7 +87,7 @@ def _bench_main(args: argparse.Namespace) -> int:
             policies=args.policy, levels=args.level, terrains=args.terrain, objects=args.objects,
             episodes=args.episodes, seeds=args.seeds, max_steps=args.max_steps,
             checkpoints=parse_checkpoints(args.checkpoint, args.policy), videos=args.videos,
-            episode_fn=args.episode_fn)
+            episode_fn=args.episode_fn, motions=args.motion)
         outcome = run_bench(config, args.out, workers=args.workers, ray=args.ray, quiet=args.quiet)
     except BenchError as exc:
         print(f"devigrasp bench: error: {exc}", file=sys.stderr)
@@ -111,13 +114,15 @@ def _report_add(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--paired", metavar="POLICY",
                         help="compare every other policy with POLICY on the episodes both ran: won, lost, "
                              "sign test, speed (a last section of table.md)")
+    parser.add_argument("--latex", action="store_true",
+                        help="also write DIR/tables.tex: the tables in the paper's layouts (booktabs, multirow)")
     parser.add_argument("--quiet", action="store_true", help="print nothing")
 
 
 def _report_main(args: argparse.Namespace) -> int:
     from .report import write_report  # noqa: PLC0415
 
-    write_report(args.dir, plots=not args.no_plots, quiet=args.quiet, paired=args.paired)
+    write_report(args.dir, plots=not args.no_plots, quiet=args.quiet, paired=args.paired, latex=args.latex)
     return 0
 
 

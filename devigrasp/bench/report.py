@@ -10,13 +10,14 @@ Writes, from ``DIR/episodes.jsonl``:
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
   one per (terrain, object set); after each, where estimator policies ran, their pose error
   (per level: median committed pose error "mm / yaw°" and median approach error in mm); its
-  complex-terrain layout (policy × terrain) for each level
-  run on more than one terrain; its ablation layout for each level where two or more
+  complex-terrain layout (policy × terrain) for each level, of the policies run there on more
+  than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
   Best value per column in bold; each SR followed by its interval, ``70.0 [52–83]``. With ``paired=BASELINE``, a last section compares every other
   policy with ``BASELINE`` episode by episode (``metrics.paired``: shared episodes, SR of each,
   episodes won and lost, the sign test's p, speed where both succeed), per (level, terrain,
   object set).
+- ``tables.tex`` (``latex=True``): the same tables in the paper's LaTeX layouts (``bench.latex``).
 - PNGs: ``sr_vs_level.png``, ``as_l1_vs_level.png`` (a line per policy), ``per_object_sr.png``
   (bars per object and policy, the paper's unseen-object figure; the ``difficult`` level when
   it ran, else all levels pooled) and ``failure_reasons.png`` (counts per policy).
@@ -30,7 +31,8 @@ import csv
 import json
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,36 +71,40 @@ def _fmt(value: float | None, digits: int) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-_METRICS = (("AES", 1, min), ("ASTS", 1, min), ("AS_L1", 3, min), ("SR", 1, max))
+METRICS = (("AES", 1, min), ("ASTS", 1, min), ("AS_L1", 3, min), ("SR", 1, max))
+"""The paper's four columns per cell: key, decimals, and which of ``min``/``max`` is best."""
 _HEAD = {"AES": "AES ↓", "ASTS": "ASTS ↓", "AS_L1": "AS-L1 ↓", "SR": "SR (%) ↑"}
 
 
-def _bold_best(cells: list[list[float | None]], metrics: Sequence[tuple[str, int, Any]]) -> list[list[str]]:
-    """Format a column-major block of values, best of each column in bold (all of a tie for
-    best; none where the column holds one value only)."""
+def _bold_best(cells: list[list[float | None]], metrics: Sequence[tuple[str, int, Any]],
+               bold: Callable[[str], str] = lambda s: f"**{s}**") -> list[list[str]]:
+    """Format a column-major block of values, best of each column in ``bold`` (all of a tie
+    for best; none where the column holds one value only)."""
     out = [[_fmt(v, d) for v in col] for col, (_, d, _) in zip(cells, metrics)]
     for j, (col, (_, d, best)) in enumerate(zip(cells, metrics)):
         values = [v for v in col if v is not None]
         if len({_fmt(v, d) for v in values}) > 1:
             top = _fmt(best(values), d)
-            out[j] = [f"**{s}**" if s == top else s for s in out[j]]
+            out[j] = [bold(s) if s == top else s for s in out[j]]
     return out
 
 
-def _interval(row: Mapping[str, Any] | None) -> str:
+def _interval(row: Mapping[str, Any] | None, dash: str = "–") -> str:
     """`` [lo–hi]``: a row's 95 % Wilson interval of SR in whole percent ('' without one)."""
     if not row or row.get("SR_lo") is None or row.get("SR_hi") is None:
         return ""
-    return f" [{row['SR_lo']:.0f}–{row['SR_hi']:.0f}]"
+    return f" [{row['SR_lo']:.0f}{dash}{row['SR_hi']:.0f}]"
 
 
-def _cells(rows: list[list[Mapping[str, Any] | None]], metrics: Sequence[tuple[str, int, Any]]) -> list[list[str]]:
+def _cells(rows: list[list[Mapping[str, Any] | None]], metrics: Sequence[tuple[str, int, Any]],
+           bold: Callable[[str], str] = lambda s: f"**{s}**",
+           interval: Callable[[Mapping[str, Any] | None], str] = _interval) -> list[list[str]]:
     """``_bold_best`` of the metrics of column-major summary rows (``None``: no such cell),
-    each SR followed by its interval."""
-    out = _bold_best([[(r or {}).get(m) for r in col] for col, (m, _, _) in zip(rows, metrics)], metrics)
+    each SR followed by its ``interval``."""
+    out = _bold_best([[(r or {}).get(m) for r in col] for col, (m, _, _) in zip(rows, metrics)], metrics, bold)
     for j, (col, (m, _, _)) in enumerate(zip(rows, metrics)):
         if m == "SR":
-            out[j] = [s + _interval(r) if s != "–" else s for s, r in zip(out[j], col)]
+            out[j] = [s + interval(r) if r and r.get("SR") is not None else s for s, r in zip(out[j], col)]
     return out
 
 
@@ -107,57 +113,144 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] | None = None) -> str:
-    """``table.md`` from summary rows (see the module docstring for its sections)."""
-    lines = ["# DeViGrasp-Bench results", "",
-             "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
-             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold.", ""]
+@dataclass(frozen=True)
+class Block:
+    """One of the paper's tables over summary rows, whatever it is rendered to.
+
+    kind: ``"levels"`` (Table 2: a row per policy, a column group per level), ``"terrains"``
+    (Table 4: a row per (policy, terrain) at one level) or ``"ablation"`` (Table 3: a row per
+    student variant at one level). keys: the rows' labels, ``(policy,)`` or ``(policy,
+    terrain)``. groups: the column groups (levels; one ``None`` group for the others).
+    cells: ``cells[i][g]``, the summary row of row ``i`` in group ``g`` (``None``: not run).
+    """
+
+    kind: str
+    level: str | None
+    terrain: str | None
+    objects: str
+    keys: tuple[tuple[str, ...], ...]
+    groups: tuple[str | None, ...]
+    cells: tuple[tuple[Mapping[str, Any] | None, ...], ...]
+
+    def columns(self) -> tuple[list[list[Mapping[str, Any] | None]], list[tuple[str, int, Any]]]:
+        """Column-major cells and their metrics: each group's ``METRICS`` in turn."""
+        cols = [[row[g] for row in self.cells] for g in range(len(self.groups)) for _ in METRICS]
+        return cols, [m for _ in self.groups for m in METRICS]
+
+
+def table_blocks(rows: Sequence[Mapping[str, Any]]) -> list[Block]:
+    """The tables of some summary rows, in order: per (terrain, objects) the levels table;
+    per (level, objects) the terrains table of the policies run there on two or more terrains; per (level, terrain,
+    objects) where two or more ``student…`` policies ran the ablation table (rows in
+    ``ABLATION_ROWS`` order). Moving-table rows are left out (``motion_section``)."""
+    rows = [r for r in rows if r.get("motion", "static") == "static"]
     by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows}
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     levels = list(dict.fromkeys(r["level"] for r in rows))
     groups = list(dict.fromkeys((r["terrain"], r["objects"]) for r in rows))
+    blocks = []
     for terrain, objects in groups:
         lv = [lvl for lvl in levels if any((p, lvl, terrain, objects) in by for p in policies)]
         pols = [p for p in policies if any((p, lvl, terrain, objects) in by for lvl in lv)]
-        lines += [f"## Visual degradation — terrain {terrain}, objects {objects_label(objects)}", ""]
-        header = ["Policy"] + [f"{lvl.capitalize()} {_HEAD[m]}" for lvl in lv for m, _, _ in _METRICS]
-        cols = [[by.get((p, lvl, terrain, objects)) for p in pols] for lvl in lv for _ in _METRICS]
-        body = _cells(cols, [x for _ in lv for x in _METRICS])
-        lines += _md_table(header, [[p] + [body[j][i] for j in range(len(cols))] for i, p in enumerate(pols)])
-        counts = sorted({by[k]["episodes"] for k in by if k[2:] == (terrain, objects)})
-        lines += ["", f"Episodes per cell: {', '.join(map(str, counts))}.", ""]
-        lines += _pose_section(by, pols, lv, terrain, objects)
+        blocks.append(Block("levels", None, terrain, objects, tuple((p,) for p in pols), tuple(lv),
+                            tuple(tuple(by.get((p, lvl, terrain, objects)) for lvl in lv) for p in pols)))
     for level in levels:
         for objects in dict.fromkeys(o for _, o in groups):
             terrains = list(dict.fromkeys(k[2] for k in by if k[1] == level and k[3] == objects))
             if len(terrains) < 2:
                 continue
-            lines += [f"## Terrains — level {level}, objects {objects_label(objects)}", ""]
-            entries = [(p, t) for p in policies for t in terrains if (p, level, t, objects) in by]
-            cols = [[by[(p, level, t, objects)] for p, t in entries] for _ in _METRICS]
-            body = _cells(cols, _METRICS)
-            lines += _md_table(["Policy", "Terrain"] + [_HEAD[m] for m, _, _ in _METRICS],
-                               [[p, _TERRAIN_NAMES.get(t, t)] + [c[i] for c in body] for i, (p, t) in enumerate(entries)])
-            lines.append("")
+            ran = [p for p in policies if sum((p, level, t, objects) in by for t in terrains) > 1]
+            entries = [(p, t) for p in ran for t in terrains if (p, level, t, objects) in by]
+            if not entries:
+                continue
+            blocks.append(Block("terrains", level, None, objects, tuple(entries), (None,),
+                                tuple((by[(p, level, t, objects)],) for p, t in entries)))
     for level in levels:
         for terrain, objects in groups:
             pols = [p for p in policies if p.startswith("student") and (p, level, terrain, objects) in by]
             if len(pols) < 2:
                 continue
             pols.sort(key=lambda p: list(ABLATION_ROWS).index(p) if p in ABLATION_ROWS else len(ABLATION_ROWS))
-            lines += [f"## Ablation — level {level}, terrain {terrain}, objects {objects_label(objects)}", ""]
-            cols = [[by[(p, level, terrain, objects)] for p in pols] for _ in _METRICS]
-            body = _cells(cols, _METRICS)
-            lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in _METRICS],
-                               [[f"{ABLATION_ROWS[p]} ({p})" if p in ABLATION_ROWS else p] + [c[i] for c in body]
-                                for i, p in enumerate(pols)])
-            lines.append("")
+            blocks.append(Block("ablation", level, terrain, objects, tuple((p,) for p in pols), (None,),
+                                tuple((by[(p, level, terrain, objects)],) for p in pols)))
+    return blocks
+
+
+def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] | None = None) -> str:
+    """``table.md`` from summary rows (see the module docstring for its sections)."""
+    lines = ["# DeViGrasp-Bench results", "",
+             "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
+             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold.", ""]
+    by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows}
+    for b in table_blocks(rows):
+        cols, metrics = b.columns()
+        body = _cells(cols, metrics)
+        table = [list(labels) + [body[j][i] for j in range(len(cols))] for i, labels in enumerate(_md_labels(b))]
+        label = objects_label(b.objects)
+        if b.kind == "levels":
+            lines += [f"## Visual degradation — terrain {b.terrain}, objects {label}", ""]
+            header = ["Policy"] + [f"{lvl.capitalize()} {_HEAD[m]}" for lvl in b.groups for m, _, _ in METRICS]
+            counts = sorted({by[k]["episodes"] for k in by if k[2:] == (b.terrain, b.objects)})
+            lines += _md_table(header, table)
+            lines += ["", f"Episodes per cell: {', '.join(map(str, counts))}.", ""]
+            lines += _pose_section(by, [k[0] for k in b.keys], list(b.groups), b.terrain, b.objects)
+        elif b.kind == "terrains":
+            lines += [f"## Terrains — level {b.level}, objects {label}", ""]
+            lines += _md_table(["Policy", "Terrain"] + [_HEAD[m] for m, _, _ in METRICS], table) + [""]
+        else:
+            lines += [f"## Ablation — level {b.level}, terrain {b.terrain}, objects {label}", ""]
+            lines += _md_table(["Setting"] + [_HEAD[m] for m, _, _ in METRICS], table) + [""]
+    lines += motion_section(rows)
     if errors:
         lines += ["## Errored episodes", "",
                   "Counted as failures in SR, left out of AES and AS-L1 (see episodes.jsonl, `extra.message`).", ""]
-        lines += [f"- {p} / {lvl} / {t} / {objects_label(o)}: {n}" for (p, lvl, t, o), n in errors.items()]
+        lines += [f"- {cell[0]} / {cell[1]} / {cell[2]} / {objects_label(cell[3])}: {n}" for cell, n in errors.items()]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def motion_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The paper's Table 5 layout for moving-table cells, per (terrain, objects): a row per
+    (policy, motion), per level SR with its interval, OSSR and ASTS; static rows of the same
+    policies and levels come first, for reference. Nothing without a moving cell."""
+    moving = [r for r in rows if r.get("motion", "static") != "static"]
+    lines: list[str] = []
+    for terrain, objects in dict.fromkeys((r["terrain"], r["objects"]) for r in moving):
+        here = [r for r in rows if (r["terrain"], r["objects"]) == (terrain, objects)]
+        pols = list(dict.fromkeys(r["policy"] for r in here if r.get("motion", "static") != "static"))
+        levels = list(dict.fromkeys(r["level"] for r in here if r.get("motion", "static") != "static"))
+        motions = list(dict.fromkeys(r.get("motion", "static") for r in here))
+        motions.sort(key=lambda m: m != "static")
+        by = {(r["policy"], r["level"], r.get("motion", "static")): r for r in here}
+        header = ["Policy", "Motion"] + [f"{lvl.capitalize()} {h}" for lvl in levels
+                                         for h in ("SR ↑", "OSSR ↑", "ASTS ↓")]
+        body = []
+        for p in pols:
+            for m in motions:
+                cells = [by.get((p, lvl, m)) for lvl in levels]
+                if not any(cells):
+                    continue
+                row = [p, m]
+                for c in cells:
+                    if c is None:
+                        row += ["–", "–", "–"]
+                        continue
+                    row += [_fmt(c.get("SR"), 1) + _interval(c), _fmt(c.get("OSSR"), 1), _fmt(c.get("ASTS"), 1)]
+                body.append(row)
+        lines += [f"## Moving targets — terrain {terrain}, objects {objects_label(objects)}", "",
+                  "DQ-Bench motions (`dq1`: the table moves sideways at up to 0.15 m/s, `dq2`: 0.15–0.30 m/s; "
+                  "half the episodes also turn). OSSR: episodes that succeed without the hand backing off "
+                  "(DESIGN §6).", ""]
+        lines += _md_table(header, body) + [""]
+    return lines
+
+
+def _md_labels(b: Block) -> list[tuple[str, ...]]:
+    if b.kind == "terrains":
+        return [(p, _TERRAIN_NAMES.get(t, t)) for p, t in b.keys]
+    if b.kind == "ablation":
+        return [(f"{ABLATION_ROWS[p]} ({p})" if p in ABLATION_ROWS else p,) for (p,) in b.keys]
+    return list(b.keys)
 
 
 def _pose_section(by: Mapping[tuple, Mapping[str, Any]], policies: Sequence[str], levels: Sequence[str],
@@ -351,9 +444,10 @@ def write_summary(out: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:
 
 
 def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = False,
-                 paired: str | None = None) -> list[Path]:
+                 paired: str | None = None, latex: bool = False) -> list[Path]:
     """Write summary, table and (``plots``) PNGs of ``out/episodes.jsonl``; returns the paths.
-    ``paired``: a baseline policy to compare the others with, episode by episode (``render_paired``)."""
+    ``paired``: a baseline policy to compare the others with, episode by episode (``render_paired``).
+    ``latex``: also ``tables.tex``, the tables in the paper's LaTeX layouts (``latex.render_latex``)."""
     out = Path(out)
     records = read_records(out)
     if not records:
@@ -370,6 +464,11 @@ def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = Fa
     table = out / "table.md"
     table.write_text(text)
     paths.append(table)
+    if latex:
+        from .latex import render_latex  # noqa: PLC0415 - it imports this module
+
+        (out / "tables.tex").write_text(render_latex(rows))
+        paths.append(out / "tables.tex")
     if plots:
         policies = [p for p in order["policy"] if any(r["policy"] == p for r in rows)]
         paths += [_level_plot(rows, "SR", "SR (%)", out / "sr_vs_level.png"),

@@ -1,0 +1,114 @@
+"""``tables.tex``: the paper's tables of a results folder in LaTeX (``devigrasp report DIR --latex``).
+
+The same tables as ``table.md`` (``report.table_blocks``), laid out as the paper's: the levels
+table as its Table 2 (a column group of AES, ASTS, AS-L1 and SR per level), the ablation as
+its Table 3 (a row per student variant), the terrains as its Table 4 (a ``\\multirow`` per
+policy over its terrains). booktabs rules; the best value of each column in bold; each SR
+followed by its 95 % Wilson interval, ``70.0 {\\scriptsize [52--83]}``. The file needs
+``\\usepackage{booktabs}`` and ``\\usepackage{multirow}``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from .report import _TERRAIN_NAMES, ABLATION_ROWS, METRICS, Block, _cells, _interval, table_blocks
+from .spec import objects_label
+
+_HEAD = {"AES": r"\textbf{AES} $\downarrow$", "ASTS": r"\textbf{ASTS} $\downarrow$",
+         "AS_L1": r"\textbf{AS-L1} $\downarrow$", "SR": r"\textbf{SR (\%)} $\uparrow$"}
+_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+            "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "–": "--"}
+
+
+def tex(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped (an en dash as ``--``)."""
+    return "".join(_SPECIAL.get(c, c) for c in str(text))
+
+
+def _bold(s: str) -> str:
+    return rf"\textbf{{{s}}}"
+
+
+def _tex_interval(row: Mapping[str, Any] | None) -> str:
+    got = _interval(row, dash="--")
+    return rf" {{\scriptsize {got[1:]}}}" if got else ""
+
+
+def _label(*parts: str) -> str:
+    return "tab:" + "-".join(re.sub(r"[^A-Za-z0-9]+", "-", p).strip("-") for p in parts)
+
+
+def _body(b: Block) -> list[list[str]]:
+    """Each row's value cells, formatted (``--`` for a cell not run)."""
+    cols, metrics = b.columns()
+    body = _cells(cols, metrics, _bold, _tex_interval)
+    return [[body[j][i].replace("–", "--") for j in range(len(cols))] for i in range(len(b.keys))]
+
+
+def _row(cells: Sequence[str]) -> str:
+    return " & ".join(cells) + r" \\"
+
+
+def _levels(b: Block, episodes: str) -> list[str]:
+    n = len(b.groups)
+    head = [r"\multirow{2}{*}{\textbf{Model}}"] + [rf"\multicolumn{{4}}{{c}}{{\textbf{{{tex(lvl.capitalize())}}}}}"
+                                                   for lvl in b.groups]
+    rules = " ".join(rf"\cmidrule(lr){{{2 + 4 * g}-{5 + 4 * g}}}" for g in range(n))
+    lines = [r"\begin{table*}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2pt}",
+             rf"\begin{{tabular}}{{@{{}}l*{{{4 * n}}}{{c}}@{{}}}}", r"\toprule", _row(head), rules,
+             _row([""] + [_HEAD[m] for _ in b.groups for m, _, _ in METRICS]), r"\midrule"]
+    lines += [_row([tex(p)] + cells) for (p,), cells in zip(b.keys, _body(b))]
+    where = f"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects"
+    return lines + [r"\bottomrule", r"\end{tabular}",
+                    rf"\caption{{Results under visual degradation, {where}. AES and ASTS in high-level steps, "
+                    r"AS-L1 on normalized actions, SR in percent with its 95\,\% Wilson interval; pooled over "
+                    rf"seeds ({episodes} episodes per cell). Best per column in bold.}}",
+                    rf"\label{{{_label('levels', b.terrain, objects_label(b.objects))}}}", r"\end{table*}"]
+
+
+def _terrains(b: Block) -> list[str]:
+    lines = [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2.3pt}",
+             r"\begin{tabular}{@{}llcccc@{}}", r"\toprule",
+             _row([r"\textbf{Model}", r"\textbf{Terrain}"] + [_HEAD[m] for m, _, _ in METRICS]), r"\midrule"]
+    body = _body(b)
+    policies = list(dict.fromkeys(p for p, _ in b.keys))
+    for k, policy in enumerate(policies):
+        rows = [(t, cells) for (p, t), cells in zip(b.keys, body) if p == policy]
+        if k:
+            lines.append(r"\midrule")
+        for i, (terrain, cells) in enumerate(rows):
+            name = (rf"\multirow{{{len(rows)}}}{{*}}{{{tex(policy)}}}" if len(rows) > 1 else tex(policy)) if i == 0 else ""
+            lines.append(_row([name, tex(_TERRAIN_NAMES.get(terrain, terrain))] + cells))
+    return lines + [r"\bottomrule", r"\end{tabular}",
+                    rf"\caption{{Terrains under the {tex(b.level.capitalize())} visual degradation, "
+                    rf"{tex(objects_label(b.objects))} objects. Best per column in bold.}}",
+                    rf"\label{{{_label('terrains', b.level, objects_label(b.objects))}}}", r"\end{table}"]
+
+
+def _ablation(b: Block) -> list[str]:
+    lines = [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{3pt}",
+             r"\begin{tabular}{@{}lcccc@{}}", r"\toprule",
+             _row([r"\textbf{Setting}"] + [_HEAD[m] for m, _, _ in METRICS]), r"\midrule"]
+    lines += [_row([tex(ABLATION_ROWS.get(p, p))] + cells) for (p,), cells in zip(b.keys, _body(b))]
+    return lines + [r"\bottomrule", r"\end{tabular}",
+                    rf"\caption{{Ablation under the {tex(b.level.capitalize())} visual degradation, "
+                    rf"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects. Best per column in bold.}}",
+                    rf"\label{{{_label('ablation', b.level, b.terrain, objects_label(b.objects))}}}", r"\end{table}"]
+
+
+def render_latex(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``tables.tex`` from summary rows: one table per ``report.table_blocks`` block."""
+    out = [r"% DeViGrasp-Bench tables (devigrasp report DIR --latex); needs \usepackage{booktabs,multirow}.", ""]
+    for b in table_blocks(rows):
+        if b.kind == "levels":
+            counts = sorted({c["episodes"] for row in b.cells for c in row if c})
+            out += _levels(b, ", ".join(map(str, counts)))
+        elif b.kind == "terrains":
+            out += _terrains(b)
+        else:
+            out += _ablation(b)
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
