@@ -962,14 +962,9 @@ def _kernel_hash(env: dict) -> str:
 
 def test_pinned_kernels_give_the_same_bits_on_another_instruction_set():
     """With ``learning.pin_cpu_kernels`` the shipped teacher's outputs on a fixed input are the
-    same bits when MKL is held to AVX2 as on this CPU's own choice; unpinned, on an AVX-512 CPU,
-    they are not (the episodes of one seed then differ from machine to machine)."""
+    same bits when MKL is held to AVX2 as on this CPU's own choice. (Whether unpinned AVX-512
+    and AVX2 kernels differ depends on the CPU, not on the code, so it is not asserted.)"""
     assert _kernel_hash({}) == _kernel_hash({"MKL_ENABLE_INSTRUCTIONS": "AVX2"})
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists() and "avx512f" in cpuinfo.read_text():
-        unpinned = {"MKL_CBWR": "AUTO", "ONEDNN_MAX_CPU_ISA": "ALL"}
-        assert _kernel_hash({**unpinned, "ATEN_CPU_CAPABILITY": "avx512"}) != \
-            _kernel_hash({**unpinned, "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"})
 
 
 def test_the_bench_pins_the_kernels_before_torch_loads():
