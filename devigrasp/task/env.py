@@ -28,8 +28,9 @@ Reward (documented for the learning package; VBC-style terms): ``-0.5·d(ee, obj
 (so the episode total is 2·max lift), ``+1`` per step while the object is held lifted, ``+10`` on success, ``-0.02·‖a_t − a_{t−1}‖₁`` (action rate),
 ``-5`` on a failure termination.
 
-Make it with ``gymnasium.make("devigrasp.env:devigrasp/DeViGrasp-v0", ...)`` (Gymnasium imports
-the module, which registers the id), or ``import devigrasp.env`` first. Options: ``terrain``, ``level``,
+Make it with ``import devigrasp`` then ``gymnasium.make("devigrasp/DeViGrasp-v0", ...)`` (the
+package registers the id without importing this module), or with
+``gymnasium.make("devigrasp.env:devigrasp/DeViGrasp-v0", ...)``. Options: ``terrain``, ``level``,
 ``objects`` ("seen" | "unseen" | a library name | a path), ``n_grasps`` (N, default 64),
 ``max_steps``. ``reset(seed=..., options={"object": name})`` picks another object; otherwise
 the episode's object is drawn from the split with the env's seeded generator.
