@@ -48,6 +48,7 @@ from . import checkpoints as _checkpoints
 from .checkpoints import default_checkpoint, shipped_models
 from .metrics import summarize
 from .pose import POSE_FIELDS
+from .progress import Progress, cell_of
 from .spec import (
     DEFAULT_EPISODE_FN,
     DEFAULT_MAX_STEPS,
@@ -529,17 +530,15 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
             records = _pool(todo, config.episode_fn, workers)
         else:
             records = _serial(todo, config.episode_fn)
-        errors, wins = 0, sum(bool(r["success"]) for r in done)
-        bar = _progress(len(todo), quiet)
+        errors = 0
+        bar = Progress(len(todo), (cell_of(spec.to_dict()) for spec, _ in plan), done, quiet=quiet)
         previous = _sigterm_as_interrupt()
         try:
             for record in records:
                 store.append(record)
                 done.append(record)
                 errors += bool(record["error"])
-                wins += bool(record["success"])
-                bar.update(1)
-                bar.set_postfix_str(f"SR {100 * wins / len(done):.1f}%" + (f", {errors} errored" if errors else ""))
+                bar.add(record)
         except KeyboardInterrupt:
             print(f"\ninterrupted: {len(done)} of {len(plan)} episodes are in {store.path}; run the same command "
                   "again to resume", file=sys.stderr)
@@ -572,13 +571,6 @@ def _sigterm_as_interrupt():
     if threading.current_thread() is not threading.main_thread():
         return None
     return signal.signal(signal.SIGTERM, _raise_interrupt)
-
-
-def _progress(total: int, quiet: bool):
-    from tqdm import tqdm  # noqa: PLC0415
-
-    return tqdm(total=total, disable=quiet or total == 0, desc="bench", unit="ep", file=sys.stderr,
-                dynamic_ncols=True, smoothing=0.1)
 
 
 def run_specs(specs: Iterable[Task], episode_fn: str = DEFAULT_EPISODE_FN, workers: int = 1) -> list[dict[str, Any]]:
