@@ -44,10 +44,14 @@ def test_clean_views_put_the_estimate_within_millimetres_of_the_truth():
 
 
 def test_jittered_views_average_to_centimetres():
-    # difficult: 4 cm jitter per view and step; the filter's average beats one measurement
-    _, errors = _run("difficult", "mug_classic_090", seed=5, steps=30)
-    assert len(errors) >= 15
-    assert np.median(np.array(errors[-10:])[:, 0]) < 25.0
+    # difficult: 4 cm jitter per view and step (one measurement is off by ~47 mm in the
+    # median); the filter's average over the approach is within 25 mm, over four episodes
+    late = []
+    for seed in (1, 2, 3, 4):
+        _, errors = _run("difficult", "mug_classic_090", seed=seed, steps=30)
+        assert len(errors) >= 15
+        late.append(np.median(np.array(errors[-10:])[:, 0]))
+    assert np.median(late) < 25.0, late
 
 
 @pytest.mark.parametrize("symmetry, n", [("none", 1), ("180", 2), ("90", 4), ("free", 2)])

@@ -20,15 +20,17 @@ from ..task.grasp_task import GraspTask, StepObservation, TaskConfig
 _TASKS: dict[tuple, GraspTask] = {}
 
 
-def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_views: bool = True) -> GraspTask:
-    """A cached task for this process (one world per terrain), reconfigured for the episode:
-    every setting a caller may change is set on each call (a teacher's DAgger rollout turns
-    the views off; a bench episode after it in the same process must see them again)."""
-    key = (terrain,)
+def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_views: bool = True,
+             motion: str = "static") -> GraspTask:
+    """A cached task for this process (one world per terrain and table motion), reconfigured
+    for the episode: every setting a caller may change is set on each call (a teacher's DAgger
+    rollout turns the views off; a bench episode after it in the same process must see them
+    again)."""
+    key = (terrain, motion)
     task = _TASKS.get(key)
     if task is None:
         task = GraspTask(TaskConfig(terrain=terrain, level=level, object=obj, max_steps=max_steps,
-                                    render_views=render_views))
+                                    render_views=render_views, motion=motion))
         _TASKS[key] = task
     from dataclasses import replace
 
@@ -155,7 +157,8 @@ def run_episode(spec):
     """The bench's episode function: ``EpisodeSpec`` → ``EpisodeResult``."""
     from .spec import EpisodeResult
 
-    task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps)
+    task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps,
+                    motion=getattr(spec, "motion", "static"))
     policy = make_policy(spec.policy, spec.checkpoint)
     recorder = VideoRecorder(spec.video_path) if spec.video_path else None
     try:

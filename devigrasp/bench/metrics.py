@@ -35,10 +35,13 @@ from typing import Any
 
 import numpy as np
 
-CELL_FIELDS = ("policy", "level", "terrain", "objects")
-"""A summary row is one (policy, level, terrain, objects) cell, pooled over seeds."""
+CELL_FIELDS = ("policy", "level", "terrain", "objects", "motion")
+"""A summary row is one (policy, level, terrain, objects, motion) cell, pooled over seeds."""
 
-SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "episodes", "SR", "SR_lo", "SR_hi", "AES", "ASTS", "AS_L1",
+DEFAULTS = {"motion": "static"}
+"""Values of cell fields that records written before the field existed leave out."""
+
+SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "motion", "episodes", "SR", "SR_lo", "SR_hi", "AES", "ASTS", "AS_L1",
                   "OSSR", "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Keys of a ``summary.json`` row, in order (DESIGN §8)."""
 
@@ -126,11 +129,16 @@ def _median(values: Iterable[Any]) -> float | None:
     return float(np.median(got)) if got else None
 
 
+def field_value(record: Mapping[str, Any], name: str) -> Any:
+    """A record's value of a cell field (``DEFAULTS`` where an older record lacks it)."""
+    return record[name] if name in record or name not in DEFAULTS else DEFAULTS[name]
+
+
 def group(records: Iterable[Mapping[str, Any]], fields: Sequence[str]) -> dict[tuple, list[Mapping[str, Any]]]:
     """Records grouped by the values of ``fields``, groups in first-seen order."""
     out: dict[tuple, list[Mapping[str, Any]]] = {}
     for r in records:
-        out.setdefault(tuple(r[f] for f in fields), []).append(r)
+        out.setdefault(tuple(field_value(r, f) for f in fields), []).append(r)
     return out
 
 
@@ -146,7 +154,7 @@ def summarize(records: Iterable[Mapping[str, Any]], order: Mapping[str, Sequence
     rows = []
     for cell in sorted(groups, key=lambda c: _sort_key(c, order or {})):
         agg = aggregate(groups[cell])
-        rows.append({**dict(zip(CELL_FIELDS, cell)), **{k: agg[k] for k in SUMMARY_FIELDS[4:]}})
+        rows.append({**dict(zip(CELL_FIELDS, cell)), **{k: agg[k] for k in SUMMARY_FIELDS[len(CELL_FIELDS):]}})
     return rows
 
 
@@ -155,12 +163,12 @@ def cell_errors(records: Iterable[Mapping[str, Any]]) -> dict[tuple, int]:
     out: dict[tuple, int] = {}
     for r in records:
         if r.get("error"):
-            cell = tuple(r[f] for f in CELL_FIELDS)
+            cell = tuple(field_value(r, f) for f in CELL_FIELDS)
             out[cell] = out.get(cell, 0) + 1
     return out
 
 
-EPISODE_FIELDS = ("level", "terrain", "objects", "seed", "index")
+EPISODE_FIELDS = ("level", "terrain", "objects", "motion", "seed", "index")
 """One benchmark episode, whichever policy ran it (with ``episode_seed`` and ``object`` as checks)."""
 
 
@@ -192,7 +200,7 @@ def paired(records: Iterable[Mapping[str, Any]], policy: str, baseline: str) -> 
     runs: dict[str, dict[tuple, Mapping[str, Any]]] = {policy: {}, baseline: {}}
     for r in records:
         if r["policy"] in runs:
-            runs[r["policy"]][tuple(r[f] for f in EPISODE_FIELDS)] = r
+            runs[r["policy"]][tuple(field_value(r, f) for f in EPISODE_FIELDS)] = r
     keys = sorted(set(runs[policy]) & set(runs[baseline]), key=lambda k: tuple(map(str, k)))
     wins_a = wins_b = won = lost = faster = slower = 0
     both: list[tuple[int, int]] = []

@@ -70,6 +70,7 @@ from .spec import (
     objects_label,
     split_levels,
     valid_levels,
+    valid_motions,
     valid_terrains,
 )
 from .store import ResultStore, update_run_json
@@ -99,7 +100,8 @@ class BenchConfig:
     ints (or ``"0,1,2"``). max_steps: episode limit [high-level steps]. checkpoints:
     ``{policy: path}`` for the learned policies (``teacher``, ``student``,
     ``student-<variant>``), each required. videos: the first ``videos`` indices of each
-    cell record a video. episode_fn: ``module:function`` of the episode function.
+    cell record a video. episode_fn: ``module:function`` of the episode function. motions:
+    table motions (``static``, ``dq1``, ``dq2``), another dimension of the grid.
     """
 
     policies: tuple[str, ...]
@@ -112,6 +114,7 @@ class BenchConfig:
     checkpoints: Mapping[str, str] = field(default_factory=dict)
     videos: int = 0
     episode_fn: str = DEFAULT_EPISODE_FN
+    motions: tuple[str, ...] = ("static",)
 
     def __post_init__(self) -> None:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 - frozen
@@ -122,6 +125,13 @@ class BenchConfig:
         terrains = valid_terrains()
         put("terrains", tuple(check_choice("terrain", v, terrains) for v in _names(self.terrains, "terrain")))
         put("objects", canonical_objects(self.objects))
+        motions = valid_motions()
+        put("motions", tuple(dict.fromkeys(check_choice("motion", v, motions) for v in _names(self.motions, "motion"))))
+        moving = [m for m in self.motions if m != "static"]
+        hilly = [t for t in self.terrains if t not in ("flat", "rough")]
+        if moving and hilly:
+            raise BenchConfigError(f"a moving table ({', '.join(moving)}) needs flat or rough ground; "
+                                   f"drop {', '.join(hilly)} or run it with --motion static")
         try:
             seeds = tuple(dict.fromkeys(int(s) for s in _names(
                 [str(s) for s in self.seeds] if not isinstance(self.seeds, str) else self.seeds, "seed")))
@@ -174,21 +184,24 @@ def plan_episodes(config: BenchConfig, out: str | os.PathLike | None = None) -> 
     orders = {seed: object_order(len(entries), config.objects, seed) for seed in config.seeds}
     plan = []
     for terrain in config.terrains:
-        for policy in config.policies:
-            for level in config.levels:
-                for seed in config.seeds:
-                    for index in range(config.episodes):
-                        entry = entries[orders[seed][index % len(entries)]]
-                        video = None
-                        if index < config.videos and out is not None:
-                            name = f"{policy}_{level}_{terrain}_{objects_label(config.objects)}_s{seed}_e{index:04d}.mp4"
-                            video = str(Path(out).resolve() / "videos" / name)
-                        plan.append((EpisodeSpec(
-                            policy=policy, level=level, terrain=terrain, objects=config.objects,
-                            object=entry.name, seed=seed, index=index,
-                            episode_seed=episode_seed(terrain, config.objects, seed, index),
-                            max_steps=config.max_steps, checkpoint=config.checkpoints.get(policy),
-                            video_path=video), entry))
+        for motion in config.motions:
+            for policy in config.policies:
+                for level in config.levels:
+                    for seed in config.seeds:
+                        for index in range(config.episodes):
+                            entry = entries[orders[seed][index % len(entries)]]
+                            video = None
+                            if index < config.videos and out is not None:
+                                tag = "" if motion == "static" else f"_{motion}"
+                                name = (f"{policy}_{level}_{terrain}{tag}_{objects_label(config.objects)}"
+                                        f"_s{seed}_e{index:04d}.mp4")
+                                video = str(Path(out).resolve() / "videos" / name)
+                            plan.append((EpisodeSpec(
+                                policy=policy, level=level, terrain=terrain, objects=config.objects,
+                                object=entry.name, seed=seed, index=index,
+                                episode_seed=episode_seed(terrain, config.objects, seed, index),
+                                max_steps=config.max_steps, checkpoint=config.checkpoints.get(policy),
+                                video_path=video, motion=motion), entry))
     return plan
 
 
@@ -494,18 +507,22 @@ class BenchOutcome:
 
 
 def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, ray: str | None = None,
-              quiet: bool = False, report: bool = True) -> BenchOutcome:
+              quiet: bool = False, report: bool = True, failure_videos: int = 0) -> BenchOutcome:
     """Run the episodes of ``config`` not yet in ``out`` and write the report.
 
     workers: 1 runs in this process, N > 1 on N worker processes, 0 on ``os.cpu_count()``;
     with ``ray`` it caps the tasks in flight (default: the cluster's CPUs). ray: ``"auto"``
     (connect to a running cluster or start a local one) or a cluster address. quiet: no
     progress bar. report: write summary, table and plots at the end (``report.write_report``).
+    failure_videos: then film up to that many failed episodes per cell that have no video
+    yet, by running them again with a video (``bench.videos``).
     """
     t0 = time.perf_counter()
     out = Path(out)
     if workers < 0:
         raise BenchConfigError(f"workers must be ≥ 0, got {workers}")
+    if failure_videos < 0:
+        raise BenchConfigError(f"failure_videos must be ≥ 0, got {failure_videos}")
     in_flight = workers if workers > 1 else None  # Ray: the cluster's CPUs unless capped
     workers = workers or os.cpu_count() or 1
     if ray is not None:
@@ -524,12 +541,7 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
         done = [r for r in store.records if r["key"] in planned_keys]
         if config.videos:
             (out / "videos").mkdir(exist_ok=True)
-        if ray is not None:
-            records = _ray(todo, config.episode_fn, ray, in_flight)
-        elif workers > 1 and len(todo) > 1:
-            records = _pool(todo, config.episode_fn, workers)
-        else:
-            records = _serial(todo, config.episode_fn)
+        records = _records(todo, config.episode_fn, workers, ray, in_flight)
         errors = 0
         bar = Progress(len(todo), (cell_of(spec.to_dict()) for spec, _ in plan), done, quiet=quiet)
         previous = _sigterm_as_interrupt()
@@ -548,13 +560,56 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
                 signal.signal(signal.SIGTERM, previous)
             bar.close()
             records.close()  # stops the workers
-    rows = summarize(done, {"policy": config.policies, "level": config.levels, "terrain": config.terrains})
+    if failure_videos:
+        _film_failures(plan, done, out, config.episode_fn, failure_videos, workers, ray, in_flight, quiet)
+    rows = summarize(done, {"policy": config.policies, "level": config.levels, "terrain": config.terrains,
+                            "motion": config.motions})
     if report:
         from .report import write_report  # noqa: PLC0415 - matplotlib only when reporting
 
         write_report(out, quiet=True)
     return BenchOutcome(out, len(plan), len(plan) - len(todo), len(todo), errors, rows,
                         time.perf_counter() - t0)
+
+
+def _records(tasks: Sequence[Task], fn_path: str, workers: int, ray: str | None,
+             in_flight: int | None) -> Iterator[dict[str, Any]]:
+    """Records of ``tasks`` on the backend ``run_bench`` was given, in completion order."""
+    if ray is not None:
+        return _ray(tasks, fn_path, ray, in_flight)
+    if workers > 1 and len(tasks) > 1:
+        return _pool(tasks, fn_path, workers)
+    return _serial(tasks, fn_path)
+
+
+def _film_failures(plan: Sequence[Task], records: Sequence[Mapping[str, Any]], out: Path, fn_path: str,
+                   per_cell: int, workers: int, ray: str | None, in_flight: int | None, quiet: bool) -> None:
+    """Run the failed episodes ``videos.failure_replays`` picks again with a video on; each
+    replay is noted in ``videos.REPLAYS_FILE``, with a warning where it did not end as recorded."""
+    from . import videos  # noqa: PLC0415
+
+    tasks = videos.failure_replays(plan, records, out, per_cell)
+    if not tasks:
+        return
+    originals = {r["key"]: r for r in records}
+    (out / "videos").mkdir(exist_ok=True)
+    bar = Progress(len(tasks), (cell_of(spec.to_dict()) for spec, _ in tasks), quiet=quiet, desc="videos")
+    replays = _records(tasks, fn_path, workers, ray, in_flight)
+    previous = _sigterm_as_interrupt()
+    try:
+        for replay in replays:
+            entry = videos.replay_entry(originals[replay["key"]], replay, out)
+            videos.append_replay(out, entry)
+            bar.add(replay)
+            if not entry["reproduced"] and not quiet:
+                print(f"the replay of {replay['key']} for its video ended otherwise than the recorded episode "
+                      f"(success {entry['success']}, {entry['steps']} steps, {entry['failure_reason']})",
+                      file=sys.stderr)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+        bar.close()
+        replays.close()
 
 
 def _raise_interrupt(signum, frame):

@@ -12,7 +12,8 @@ Seeding (documented here because tables depend on it):
   ``sha256("devigrasp-bench/v1|{terrain}|{objects}|{seed}|{index}")``. Policy and level are
   left out on purpose: every policy and degradation level meets the same scenes (table
   height, object pose, robot start) for the same (terrain, objects, seed, index), a paired
-  comparison with less variance between the rows of a table. Draw everything from it, e.g.
+  comparison with less variance between the rows of a table; so does the table's motion, which
+  moves that same scene (the motion is drawn from its own child of the seed). Draw everything from it, e.g.
   ``np.random.default_rng(spec.episode_seed)`` or ``SeedSequence([spec.episode_seed, ...])``;
   reduce it modulo 2**32 where a library demands a 32-bit seed.
 - The object of an episode is ``objects[perm[index % n]]``, where ``perm`` is a permutation
@@ -98,6 +99,13 @@ def valid_levels() -> tuple[str, ...]:
         return tuple(LEVELS)
     except Exception:  # noqa: BLE001 - the perception package may be mid-edit or absent
         return _FALLBACK_LEVELS
+
+
+def valid_motions() -> tuple[str, ...]:
+    """Table motions, from ``devigrasp.sim.motion.MOTIONS``."""
+    from ..sim.motion import MOTIONS  # noqa: PLC0415
+
+    return tuple(MOTIONS)
 
 
 def valid_terrains() -> tuple[str, ...]:
@@ -220,7 +228,8 @@ class EpisodeSpec:
     user's seed and the episode's index within its (policy, level, terrain, objects, seed)
     cell. episode_seed: derived from the key (module docstring). max_steps: the limit in
     high-level steps. checkpoint: the learned policy's checkpoint, else ``None``.
-    video_path: write the episode's video there when set.
+    video_path: write the episode's video there when set. motion: the table's motion
+    (``static``, ``dq1``, ``dq2``: ``devigrasp.sim.motion``), drawn from the episode seed.
     """
 
     policy: str
@@ -234,18 +243,23 @@ class EpisodeSpec:
     max_steps: int = DEFAULT_MAX_STEPS
     checkpoint: str | None = None
     video_path: str | None = None
+    motion: str = "static"
 
     @property
     def key(self) -> str:
-        return episode_key(self.policy, self.level, self.terrain, self.objects, self.seed, self.index)
+        return episode_key(self.policy, self.level, self.terrain, self.objects, self.seed, self.index,
+                           self.motion)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def episode_key(policy: str, level: str, terrain: str, objects: str, seed: int, index: int) -> str:
-    """``policy|level|terrain|objects|seed|index``: the identity of an episode in a results folder."""
-    return f"{policy}|{level}|{terrain}|{objects}|{int(seed)}|{int(index)}"
+def episode_key(policy: str, level: str, terrain: str, objects: str, seed: int, index: int,
+                motion: str = "static") -> str:
+    """``policy|level|terrain|objects|seed|index``, then ``|motion`` for a moving table: the
+    identity of an episode in a results folder."""
+    key = f"{policy}|{level}|{terrain}|{objects}|{int(seed)}|{int(index)}"
+    return key if motion == "static" else f"{key}|{motion}"
 
 
 @dataclass

@@ -12,7 +12,12 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
   ``table_base_height + U[0, table_raise]`` above the ground it stands on (VBC: a 0.25 m
   box raised by U[0, 0.5] m);
 - the object rests on the top at x ± 0.15, y ± 0.1 from its centre, yaw U[-π, π];
-- the robot starts at x = 0, y ± 0.2 m, yaw ± 0.16 rad, in the stand pose with the arm home.
+- the robot starts at x = 0, y ± 0.2 m, yaw ± 0.16 rad, in the stand pose with the arm home;
+- with a ``motion`` other than ``static`` (DQ-Bench, ``sim.motion``), the table and the object
+  on it move sideways and may turn. The table is a kinematic body: each control tick it is
+  placed at the tick's mid-point pose with its velocity, so friction carries the object
+  (a few mm of slip over 24 s of ``dq2``). It does not collide with the trunk and the legs,
+  which it would shove with unbounded force; the arm and the gripper still touch it.
 
 ``reset`` rebuilds only what changed while nothing has been simulated: the robot is re-posed,
 the terrain rebuilt only for ``rough`` (new heights per seed) or a new config, table and
@@ -33,6 +38,7 @@ import pybullet as pb
 from ._pybullet import connect
 from .robot import RobotDescription, load_robot_description
 from . import cameras as cams
+from .motion import MOTIONS, TableMotion, TablePath, check_motion
 from .terrain import Terrain, TerrainConfig, terrain_config
 
 
@@ -66,10 +72,17 @@ class WorldConfig:
     """The robot is spawned this much above its standing height."""
     camera_width: int = 96
     camera_height: int = 54
+    motion: str = "static"
+    """Table motion (``sim.motion.MOTIONS``): ``static``, ``dq1`` or ``dq2``."""
 
     def __post_init__(self):
         if not isinstance(self.terrain, TerrainConfig):
             object.__setattr__(self, "terrain", terrain_config(self.terrain))
+        if self.motion not in MOTIONS:
+            raise WorldError(f"unknown motion {self.motion!r}; valid motions: {', '.join(MOTIONS)}")
+        if self.motion != "static" and self.terrain.kind not in ("flat", "rough"):
+            raise WorldError(f"a moving table ({self.motion}) needs flat or rough ground, not "
+                             f"{self.terrain.kind!r}: on a landing it would leave the landing")
         if self.control_dt <= 0 or self.substeps < 1 or self.solver_iterations < 1:
             raise WorldError(
                 f"need control_dt > 0, substeps >= 1, solver_iterations >= 1; got "
@@ -97,6 +110,8 @@ class EpisodeLayout:
     object_yaw: float
     robot_position: tuple[float, float, float]
     robot_yaw: float
+    table_motion: tuple[float, float] = (0.0, 0.0)
+    """Sideways speed [m/s] and turn rate [rad/s] of the table (``sim.motion.TableMotion``)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -142,6 +157,7 @@ class World:
         self.robot_id = self._load_robot()
         self.terrain: Terrain | None = None
         self.table_id: int | None = None
+        self.table_path: TablePath | None = None
         self.object = None  # objects.LoadedObject
 
     def _load_robot(self) -> int:
@@ -199,7 +215,7 @@ class World:
             raise WorldError(f"seed must be a non-negative integer, got {seed!r}")
         cfg = self.config
         ss = np.random.SeedSequence(int(seed))
-        terrain_rng, layout_rng = (np.random.default_rng(s) for s in ss.spawn(2))
+        terrain_rng, layout_rng, motion_rng = (np.random.default_rng(s) for s in ss.spawn(3))
         c = self.client
         # Once simulated, the engine carries the episode on: PyBullet's contact cache
         # warm-starts the next one with this one's impulses, and bodies re-created in another
@@ -254,12 +270,33 @@ class World:
         rz = self._standing_height(0.0, ry, ryaw) + cfg.start_clearance
         self.reset_robot((0.0, ry, rz), ryaw)
 
+        motion = TableMotion.draw(cfg.motion, motion_rng)
+        self.table_path = TablePath(motion, table_x, 0.0) if motion.moving else None
+        self._table_z = bottom + half[2]
+        if self.table_path is not None:
+            for name, link in self._handles.link_index.items():
+                if not name.startswith(("link0", "gripper", "grasp_point")):
+                    pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, link, 0, physicsClientId=c)
+            pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, -1, 0, physicsClientId=c)
+            lin, w = self.table_path.velocity()
+            pb.resetBaseVelocity(self.table_id, lin.tolist(), [0.0, 0.0, w], physicsClientId=c)
+            pb.resetBaseVelocity(self.object.body_id, self.table_path.point_velocity((ox, oy)).tolist(),
+                                 [0.0, 0.0, w], physicsClientId=c)
+
         self.time = 0.0
         self.layout = EpisodeLayout(
             seed=int(seed), table_center=(table_x, 0.0, top_z), table_height=table_h,
             object_position=(ox, oy, top_z), object_yaw=oyaw, robot_position=(0.0, ry, rz), robot_yaw=ryaw,
+            table_motion=(motion.vy, motion.omega),
         )
         return self.layout
+
+    def table_pose(self) -> tuple[float, float, float]:
+        """The table's planar pose now: centre x, y [m] and yaw [rad]."""
+        if self.table_path is None:
+            x, y, _ = self.layout.table_center
+            return float(x), float(y), 0.0
+        return self.table_path.x, self.table_path.y, self.table_path.yaw
 
     def _standing_height(self, x: float, y: float, yaw: float) -> float:
         """Trunk z that puts the stand pose's feet on the highest terrain under them."""
@@ -286,6 +323,11 @@ class World:
         if torques is not None:
             pb.setJointMotorControlArray(self.robot_id, self.actuated, pb.TORQUE_CONTROL,
                                          forces=np.asarray(torques, float).tolist(), physicsClientId=c)
+        if self.table_path is not None:
+            (x, y, yaw), lin, w = self.table_path.advance(self.config.control_dt)
+            pb.resetBasePositionAndOrientation(self.table_id, [x, y, self._table_z],
+                                               pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c)
+            pb.resetBaseVelocity(self.table_id, lin.tolist(), [0.0, 0.0, w], physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
         self._stepped = True
         self.time += self.config.control_dt
@@ -318,10 +360,31 @@ class World:
             mount = replace(mount, width=cfg.camera_width, height=cfg.camera_height)
         return mount
 
-    def render_view(self, name: str, rgb: bool = False) -> cams.CameraImage:
-        """Render the ``forward`` or ``wrist`` camera; the mask marks the target object."""
+    def render_view(self, name: str, rgb: bool = False, target_offset=None) -> cams.CameraImage:
+        """Render the ``forward`` or ``wrist`` camera; the mask marks the target object.
+
+        target_offset: a world displacement (3,) [m]: the view shows the object moved by it
+        (the localisation jitter of DESIGN §5), and the table moved up or down with it, so
+        that a lower target does not sink into the table top and vanish. Both are put back
+        exactly where they were before anything is simulated: the physics never sees the move.
+        """
         target = self.object.body_id if self.object is not None else None
-        return cams.render(self.client, self._mount(name), self.camera_pose(name), target, self.time, rgb=rgb)
+        if target is None or target_offset is None or not np.any(target_offset):
+            return cams.render(self.client, self._mount(name), self.camera_pose(name), target, self.time, rgb=rgb)
+        c = self.client
+        d = [float(x) for x in target_offset]
+        moves = [(target, d)] + ([(self.table_id, [0.0, 0.0, d[2]])] if self.table_id is not None else [])
+        saved = []
+        for body, delta in moves:
+            pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+            saved.append((body, pos, quat, *pb.getBaseVelocity(body, physicsClientId=c)))
+            pb.resetBasePositionAndOrientation(body, [p + e for p, e in zip(pos, delta)], quat, physicsClientId=c)
+        try:
+            return cams.render(self.client, self._mount(name), self.camera_pose(name), target, self.time, rgb=rgb)
+        finally:
+            for body, pos, quat, lin, ang in saved:
+                pb.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=c)
+                pb.resetBaseVelocity(body, lin, ang, physicsClientId=c)
 
     def render_overview(self, width: int = 640, height: int = 360, eye=None, target=None) -> np.ndarray:
         """A third-person RGB picture of robot and table."""

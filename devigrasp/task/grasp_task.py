@@ -28,9 +28,10 @@ controller ticks in a row).
 
 Vision: each step both cameras render the target mask and depth, which the task degrades
 with ``perception.Degrader`` at the configured level (seeded by the episode seed, keyed by
-step and view); the 3-D jitter of DESIGN §5 is applied by ``StepObservation.jitter`` to each
-view's back-projected point before it reaches an estimator (``perception.evaluate``'s
-``jitter_on="measurement"``).
+step and view). The 3-D localisation jitter of DESIGN §5 is in the images too: each view is
+rendered with the target displaced by that view's jitter draw of the step (``Degrader.jitter``),
+so its mask and segmented depth show the object where the jittered estimate would put it, and
+every policy that reads the views meets the same jitter.
 """
 
 from __future__ import annotations
@@ -99,19 +100,25 @@ class TaskConfig:
     render_views: bool = True
     camera_width: int = 96
     camera_height: int = 54
+    motion: str = "static"
+    """The table's motion (DQ-Bench, ``devigrasp.sim.motion``): ``static``, ``dq1`` or ``dq2``."""
 
     def __post_init__(self):
         try:
             get_level(self.level)
         except (ValueError, TypeError) as exc:
             raise TaskError(str(exc)) from None
+        from ..sim.motion import MOTIONS
+
+        if self.motion not in MOTIONS:
+            raise TaskError(f"unknown motion {self.motion!r}; valid motions: {', '.join(MOTIONS)}")
         if self.arm not in ("qp", "dls"):
             raise TaskError(f"unknown arm controller {self.arm!r}; valid: qp, dls")
         if self.max_steps < 1 or self.ticks_per_step < 1 or self.hold_steps < 1:
             raise TaskError("max_steps, ticks_per_step and hold_steps must be >= 1")
 
     def world_config(self) -> WorldConfig:
-        return WorldConfig(terrain=self.terrain, object=self.object,
+        return WorldConfig(terrain=self.terrain, object=self.object, motion=self.motion,
                            camera_width=self.camera_width, camera_height=self.camera_height)
 
 
@@ -119,8 +126,8 @@ class TaskConfig:
 class StepObservation:
     """What the task exposes after a reset or a step.
 
-    The *visual* part (``views``: degraded ``perception.CameraFrame`` per camera; ``jitter``)
-    is what a deployable policy may use; the *privileged* part (``object_pose_world``) is for
+    The *visual* part (``views``: degraded ``perception.CameraFrame`` per camera, the
+    localisation jitter included) is what a deployable policy may use; the *privileged* part (``object_pose_world``) is for
     the ``oracle`` estimator, the teacher and diagnostics only.
     """
 
@@ -148,8 +155,6 @@ class StepObservation:
     object_category: str
     table_height: float
     """Privileged: table top z [m] (world)."""
-    jitter: object = field(repr=False, default=None)
-    """``jitter(point, view) -> point``: this step's seeded 3-D jitter for a view's estimate."""
     table_front_x: float = float("nan")
     """Privileged: world x [m] of the table's front face (the table is axis-aligned, the robot
     starts facing +x), what the classical policy measures in the forward depth image."""
@@ -275,7 +280,8 @@ class GraspTask:
         views, infos = {}, {}
         if self.config.render_views:
             for name in VIEWS:
-                img: CameraImage = self.world.render_view(name)
+                offset = self.degrader.jitter(np.zeros(3), self.step_index, view=name)
+                img: CameraImage = self.world.render_view(name, target_offset=offset)
                 mask, depth, info = self.degrader.view(img.mask, img.depth, name, self.step_index)
                 img.mask, img.depth = mask, depth
                 views[name] = img.to_frame()
@@ -296,11 +302,6 @@ class GraspTask:
         T_obj[:3, :3] = matrix_from_quaternion(oquat)
         T_obj[:3, 3] = opos
         step = self.step_index
-        degrader = self.degrader
-
-        def jitter(point, view):
-            return degrader.jitter(point, step, view=view)
-
         spec = self.world.object.spec
         return StepObservation(
             step=step, time=self.world.time, views=views, degradation=infos, base_pose_world=T_base,
@@ -308,7 +309,8 @@ class GraspTask:
             gripper_q=float(self.bridge.state.q[self.model.gripper_idx]),
             gripper_holding=bool(self.controller.gripper_holding), base_velocity=np.array([v_fwd, ang[2]]),
             object_pose_world=T_obj, object_name=spec.name, object_category=spec.category,
-            table_height=float(self._table_top), jitter=jitter, table_front_x=self._table_front_x,
+            table_height=float(self._table_top),
+            table_front_x=float(self.world.table_pose()[0] - 0.5 * self.world.config.table_size[0]),
             object_model=object_model(spec),
         )
 

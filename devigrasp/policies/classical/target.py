@@ -3,8 +3,8 @@
 Each step, each view's mask and depth give a pose measurement (``perception.estimate_pose``:
 the model's silhouette fitted to the mask, the clean depth where there is any, on the table top
 seen around the object, ``perception.estimate_support``), started from the current estimate.
-The task's localisation jitter moves each view's measured position (DESIGN §5); the estimator
-fuses the measurements' positions and yaws (modulo the model's symmetry) over time. The
+The views show the target displaced by the task's localisation jitter (DESIGN §5), so each
+view's measurement carries it; the estimator fuses the measurements' positions and yaws (modulo the model's symmetry) over time. The
 object rests on the table: the estimate's height is the median table top of the last
 ``support_window`` readings.
 """
@@ -55,14 +55,13 @@ class TargetTracker:
             reading = estimate_support(frame)
             if reading is not None:
                 self._support.append(reading.height)
-            support = self.support_z() if self._support else None
+            # the view's own table reading: the view shows the target at its jittered height
+            # and the table under it, so a reading of another view or step would tilt the fit
+            support = reading.height if reading is not None else (self.support_z() if self._support else None)
             if support is None:
                 measurements.append(None)
                 continue
-            m = estimate_pose(frame, self.model, support, prior)
-            if m.valid:
-                m = m.with_position(obs.jitter(m.position, name))
-            measurements.append(m)
+            measurements.append(estimate_pose(frame, self.model, support, prior))
         est = self.estimator.update(measurements, obs.time)
         self.last_estimate = est
         if not est.valid or est.position is None:

@@ -1,0 +1,173 @@
+"""Moving tables (DQ-Bench ``dq1``/``dq2``) and the localisation jitter rendered into the views."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from devigrasp.bench import BenchConfig, BenchConfigError
+from devigrasp.bench.runner import plan_episodes
+from devigrasp.bench.spec import episode_key
+from devigrasp.cli import main as cli_main
+from devigrasp.sim import World, WorldConfig
+from devigrasp.sim.motion import MOTIONS, SPEED_RANGE, TURN_RATE_MAX, TableMotion, TablePath
+from devigrasp.sim.scene import WorldError
+from devigrasp.task.grasp_task import GraspTask, TaskConfig, TaskError
+
+
+# ------------------------------------------------------------------------------------ motion
+
+
+def test_motions_are_drawn_in_their_ranges_and_reproducibly():
+    draws = {m: [TableMotion.draw(m, np.random.default_rng(s)) for s in range(200)] for m in ("dq1", "dq2")}
+    for m, ds in draws.items():
+        lo, hi = SPEED_RANGE[m]
+        assert all(lo <= abs(d.vy) <= hi for d in ds)
+        assert 0.3 < np.mean([d.vy > 0 for d in ds]) < 0.7  # both directions
+        turning = [d for d in ds if d.omega != 0.0]
+        assert 0.35 < len(turning) / len(ds) < 0.65  # half the episodes turn
+        assert all(abs(d.omega) <= TURN_RATE_MAX for d in turning)
+    assert TableMotion.draw("dq2", np.random.default_rng(9)) == TableMotion.draw("dq2", np.random.default_rng(9))
+    rng = np.random.default_rng(1)
+    assert not TableMotion.draw("static", rng).moving and rng.random() == np.random.default_rng(1).random()
+
+
+def test_a_turning_table_runs_on_a_circle():
+    path = TablePath(TableMotion(vy=0.2, omega=0.25), 1.5, 0.0)
+    centre = np.array([1.5 - 0.2 / 0.25, 0.0])  # sideways +y, turning left: the centre is behind
+    for _ in range(2000):
+        path.advance(0.01)
+        assert abs(np.linalg.norm([path.x, path.y] - centre) - 0.8) < 1e-3
+    assert math.isclose(path.yaw, 0.25 * 20.0, rel_tol=1e-9)
+
+
+def test_the_object_rides_a_dq2_table_for_24_s_within_5_mm():
+    """No robot touches it: the robot stands unpowered 1.5 m away (the table does not collide
+    with the legs), and the object (a ball, the easiest to roll) is carried by friction."""
+    world = World(WorldConfig(motion="dq2", object="ball_tennis_065"))
+    try:
+        seed = next(s for s in range(20) if world.reset(s).table_motion[1] != 0.0)  # one that turns
+        layout = world.reset(seed)
+        vy, omega = layout.table_motion
+        assert 0.15 <= abs(vy) <= 0.30
+
+        def on_table():
+            x, y, yaw = world.table_pose()
+            p, _ = world.object_pose()
+            c, s = math.cos(yaw), math.sin(yaw)
+            dx, dy = p[0] - x, p[1] - y
+            return np.array([c * dx + s * dy, -s * dx + c * dy])
+
+        start, worst = on_table(), 0.0
+        for _ in range(2400):
+            world.step(None)
+            worst = max(worst, float(np.linalg.norm(on_table() - start)))
+        assert worst <= 0.005, f"the object slipped {1000 * worst:.1f} mm on the table"
+        x, y, yaw = world.table_pose()
+        assert math.isclose(yaw, omega * 24.0, abs_tol=1e-6) and math.hypot(x - 1.5, y) > 0.1
+    finally:
+        world.close()
+
+
+def test_same_seed_same_table_path_and_static_scenes_unchanged():
+    a, b = World(WorldConfig(motion="dq1")), World(WorldConfig())
+    try:
+        la, lb = a.reset(4), b.reset(4)
+        assert la.table_center == lb.table_center and la.object_position == lb.object_position
+        assert lb.table_motion == (0.0, 0.0) and b.table_path is None
+        for _ in range(50):
+            a.step(None)
+        pose = a.table_pose()
+        a.reset(4)
+        for _ in range(50):
+            a.step(None)
+        assert a.table_pose() == pose
+    finally:
+        a.close()
+        b.close()
+
+
+def test_bad_motions_name_the_valid_ones(capsys):
+    with pytest.raises(BenchConfigError, match="valid motions: static, dq1, dq2"):
+        BenchConfig(policies="oracle", levels="none", motions="dq3")
+    with pytest.raises(BenchConfigError, match="flat or rough"):
+        BenchConfig(policies="oracle", levels="none", motions="dq1", terrains="flat,slope")
+    with pytest.raises(TaskError, match="valid motions"):
+        TaskConfig(motion="fast")
+    with pytest.raises(WorldError, match="flat or rough"):
+        WorldConfig(terrain="stairs", motion="dq2")
+    assert cli_main(["bench", "--policy", "oracle", "--motion", "dq9", "--out", "/tmp/never-written"]) == 2
+    assert "valid motions: static, dq1, dq2" in capsys.readouterr().err
+    assert MOTIONS == ("static", "dq1", "dq2")
+
+
+def test_motion_is_a_cell_dimension_and_static_keys_are_unchanged():
+    plan = plan_episodes(BenchConfig(policies="oracle", levels="none", motions="static,dq1", episodes=2))
+    keys = [spec.key for spec, _ in plan]
+    assert keys == ["oracle|none|flat|seen|0|0", "oracle|none|flat|seen|0|1",
+                    "oracle|none|flat|seen|0|0|dq1", "oracle|none|flat|seen|0|1|dq1"]
+    assert episode_key("thm", "hard", "flat", "seen", 3, 7) == "thm|hard|flat|seen|3|7"
+    # the same scene moves: static and moving episodes share their episode seeds
+    assert [s.episode_seed for s, _ in plan[:2]] == [s.episode_seed for s, _ in plan[2:]]
+
+
+# ------------------------------------------------------------------------------------ jitter
+
+
+def _clipped_std(std: float, clip: float) -> float:
+    x = np.clip(np.random.default_rng(0).standard_normal(400_000) * std, -clip, clip)
+    return float(x.std())
+
+
+def test_the_views_carry_the_jitter_per_axis_and_independently_per_view_and_step():
+    """A still robot, a jitter-only level: each view's back-projected target, against the same
+    scene rendered without jitter, moves by the level's (clipped) per-axis std, independently
+    in the two views and from step to step."""
+    from perception import backproject, get_level
+
+    from devigrasp.bench.episode import make_policy
+    from devigrasp.grasps import grasps_for
+    from devigrasp.sim.objects import object_com
+
+    task = GraspTask(TaskConfig(level="jitter=0.06,clip=0.09", object="mug_classic_090"))
+    try:
+        obs = task.reset(5)
+        policy = make_policy("oracle")
+        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+        while task.world.render_view("wrist").mask.sum() <= 100:  # walk until the wrist sees it well
+            obs = task.step(policy.act(obs)).observation
+            assert task.step_index < 80
+        level = get_level(task.config.level)
+        want = _clipped_std(level.jitter_std, level.jitter_clip)
+        shifts = {"forward": [], "wrist": []}
+        first = task.step_index
+        for k in range(300):
+            task.step_index = first + k  # the robot stands still; the draws are keyed by step
+            obs = task._observe()
+            for view, frame in obs.views.items():
+                jittered, clean = backproject(frame), backproject(task.world.render_view(view).to_frame())
+                assert jittered is not None and clean is not None
+                shifts[view].append(jittered - clean)
+    finally:
+        task.close()
+    fwd, wrist = np.array(shifts["forward"]), np.array(shifts["wrist"])
+    assert np.all(np.abs(fwd.std(0) / want - 1.0) < 0.10), fwd.std(0) / want
+    # up close the wrist's centroid of a silhouette that the jaws cut measures ~0.9 of the shift
+    assert np.all(np.abs(wrist.std(0) / want - 1.0) < 0.15), wrist.std(0) / want
+    for axis in range(3):
+        assert abs(np.corrcoef(fwd[:, axis], wrist[:, axis])[0, 1]) < 0.2  # views draw apart
+        assert abs(np.corrcoef(fwd[:-1, axis], fwd[1:, axis])[0, 1]) < 0.2  # steps draw apart
+
+
+def test_without_jitter_the_views_are_the_plain_render():
+    task = GraspTask(TaskConfig(level="difficult,jitter=0,clip=0", object="box_cube_050"))
+    try:
+        task.reset(2)
+        plain = task.world.render_view("forward")
+        assert task.degrader.jitter(np.zeros(3), 0, view="forward").tolist() == [0.0, 0.0, 0.0]
+        again = task.world.render_view("forward", target_offset=np.zeros(3))
+        assert np.array_equal(plain.mask, again.mask) and np.array_equal(plain.depth, again.depth)
+    finally:
+        task.close()
