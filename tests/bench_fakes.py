@@ -12,6 +12,8 @@ runner's workers import them; the tests directory is on ``sys.path`` under pytes
   (``DEVIGRASP_FAKE_WORK`` iterations, default 2500 ≈ 0.3 s on the 2-core dev machine).
 - ``crash_episode``: the process kills itself with SIGSEGV at index 2 (pool runs only!).
 - ``pid_episode``: ``fake_episode`` with the worker's pid under ``extra``.
+- ``filmed_episode``: ``fake_episode`` writing a stand-in file at ``video_path``;
+  ``camera_shy_episode``: the same, succeeding whenever filmed.
 """
 
 from __future__ import annotations
@@ -81,4 +83,20 @@ def crash_episode(spec: EpisodeSpec) -> EpisodeResult:
 def pid_episode(spec: EpisodeSpec) -> EpisodeResult:
     res = fake_episode(spec)
     res.extra["pid"] = os.getpid()
+    return res
+
+
+def filmed_episode(spec: EpisodeSpec) -> EpisodeResult:
+    """``fake_episode`` that writes a stand-in video file where ``spec.video_path`` is set."""
+    if spec.video_path:
+        with open(spec.video_path, "w") as f:
+            f.write(f"video of {spec.key}\n")
+    return fake_episode(spec)
+
+
+def camera_shy_episode(spec: EpisodeSpec) -> EpisodeResult:
+    """``filmed_episode``, but every filmed episode succeeds: a replay that does not reproduce."""
+    res = filmed_episode(spec)
+    if spec.video_path and not res.success:
+        return EpisodeResult(success=True, steps=40, actions=res.actions[:40])
     return res

@@ -76,19 +76,25 @@ def _bench_add(parser: argparse.ArgumentParser) -> None:
                    help="run episodes as Ray tasks (auto: a running cluster or a local one); needs the ray extra")
     o.add_argument("--videos", type=int, default=0, metavar="K",
                    help="record videos of the first K episodes of each cell, under DIR/videos (default 0)")
+    o.add_argument("--video", metavar="failures[:N]",
+                   help="then film up to N failed episodes of each cell (default N 3) into DIR/videos by running "
+                        "them again from their seed; table.md links them (a rerun films only what is missing)")
     o.add_argument("--quiet", action="store_true", help="no progress bar, no table on stdout")
 
 
 def _bench_main(args: argparse.Namespace) -> int:
     from .runner import BenchConfig, run_bench  # noqa: PLC0415
+    from .videos import parse_video  # noqa: PLC0415
 
     try:
+        failure_videos = parse_video(args.video) if args.video else 0
         config = BenchConfig(
             policies=args.policy, levels=args.level, terrains=args.terrain, objects=args.objects,
             episodes=args.episodes, seeds=args.seeds, max_steps=args.max_steps,
             checkpoints=parse_checkpoints(args.checkpoint, args.policy), videos=args.videos,
             episode_fn=args.episode_fn, motions=args.motion)
-        outcome = run_bench(config, args.out, workers=args.workers, ray=args.ray, quiet=args.quiet)
+        outcome = run_bench(config, args.out, workers=args.workers, ray=args.ray, quiet=args.quiet,
+                            failure_videos=failure_videos)
     except BenchError as exc:
         print(f"devigrasp bench: error: {exc}", file=sys.stderr)
         return 2

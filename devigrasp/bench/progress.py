@@ -46,13 +46,14 @@ class Progress:
     records already in the results folder, counted in their cells' SR. quiet: print nothing.
     stream: where to write (stderr); a plain line per ``every_n`` episodes (default: about
     ``LINES_PER_RUN`` in a run) or ``every_s`` seconds unless ``stream.isatty()``. clock:
-    seconds, monotonic (tests pass a fake one).
+    seconds, monotonic (tests pass a fake one). desc: the lines' first word.
     """
 
     def __init__(self, total: int, planned: Iterable[tuple], done: Iterable[Mapping[str, Any]] = (), *,
                  quiet: bool = False, stream: IO[str] | None = None, every_n: int | None = None,
-                 every_s: float = EVERY_S, clock: Callable[[], float] = time.monotonic):
+                 every_s: float = EVERY_S, clock: Callable[[], float] = time.monotonic, desc: str = "bench"):
         self.total = total
+        self.desc = desc
         self.stream = sys.stderr if stream is None else stream
         self.quiet = quiet or total == 0
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
@@ -73,7 +74,7 @@ class Progress:
         if self.tty and not self.quiet:
             from tqdm import tqdm  # noqa: PLC0415
 
-            self._bar = tqdm(total=total, desc="bench", unit="ep", file=self.stream, dynamic_ncols=True,
+            self._bar = tqdm(total=total, desc=desc, unit="ep", file=self.stream, dynamic_ncols=True,
                              smoothing=0.1)
 
     def _count(self, record: Mapping[str, Any]) -> tuple:
@@ -124,7 +125,7 @@ class Progress:
         elapsed = now - self._t0
         rate = self.n / elapsed if elapsed > 0 else 0.0
         eta = f", ETA {_clock((self.total - self.n) / rate)}" if rate and self.n < self.total else ""
-        print(f"bench {self.n}/{self.total} episodes ({100 * self.n / self.total:.0f}%) in {_clock(elapsed)}"
+        print(f"{self.desc} {self.n}/{self.total} episodes ({100 * self.n / self.total:.0f}%) in {_clock(elapsed)}"
               f"{eta} | {self._status()}", file=self.stream, flush=True)
         self._last_n, self._last_t = self.n, now
 

@@ -13,7 +13,9 @@ Writes, from ``DIR/episodes.jsonl``:
   complex-terrain layout (policy × terrain) for each level, of the policies run there on more
   than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
-  Best value per column in bold; each SR followed by its interval, ``70.0 [52–83]``. With ``paired=BASELINE``, a last section compares every other
+  Best value per column in bold; each SR followed by its interval, ``70.0 [52–83]``. A
+  failure table (per cell: failed episodes, their reasons, links to the videos of the failures
+  ``devigrasp bench --video failures[:N]`` filmed, ``bench.videos``). With ``paired=BASELINE``, a last section compares every other
   policy with ``BASELINE`` episode by episode (``metrics.paired``: shared episodes, SR of each,
   episodes won and lost, the sign test's p, speed where both succeed), per (level, terrain,
   object set).
@@ -31,14 +33,16 @@ import csv
 import json
 import os
 import sys
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .metrics import POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
+from .metrics import CELL_FIELDS, POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
+from .videos import failure_videos
 
 ABLATION_ROWS = {
     "student-cnn": "plain (CNN + GRU)",
@@ -283,6 +287,42 @@ def _pose_section(by: Mapping[tuple, Mapping[str, Any]], policies: Sequence[str]
     return lines + _md_table(header, body) + [""]
 
 
+def render_failures(records: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]],
+                    videos: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+    """The failure table: per cell (in the order of the summary ``rows``) with a failed episode,
+    how many failed and why, and links to the videos of its failures (``videos.failure_videos``:
+    ``{key: {"video": path relative to the folder, "reproduced": bool}}``). An empty string
+    without a failure."""
+    videos = videos or {}
+    cells = group(records, CELL_FIELDS)
+    keys = [tuple(r[f] for f in CELL_FIELDS) for r in rows]
+    shown = [i for i, f in enumerate(CELL_FIELDS) if i < 4 or len({k[i] for k in keys}) > 1]
+    body = []
+    for cell in keys:
+        recs = cells.get(cell, [])
+        failed = sorted((r for r in recs if not r["success"]), key=lambda r: (r["seed"], r["index"]))
+        if not failed:
+            continue
+        reasons = Counter(r["failure_reason"] or "unknown" for r in failed)
+        links = []
+        for r in failed:
+            v = videos.get(r["key"])
+            if v:
+                note = "" if v["reproduced"] else " (replay ended otherwise)"
+                links.append(f"[s{r['seed']} e{r['index']}]({v['video']}){note}")
+        body.append([objects_label(cell[i]) if CELL_FIELDS[i] == "objects" else str(cell[i]) for i in shown]
+                    + [f"{len(failed)} / {len(recs)}", ", ".join(f"{k} {n}" for k, n in reasons.most_common())]
+                    + ([", ".join(links) or "–"] if videos else []))
+    if not body:
+        return ""
+    lines = ["## Failures", "", "Failed episodes per cell (errored ones included) and their `failure_reason`."]
+    if videos:
+        lines[-1] += (" Videos: the first failures of each cell, filmed by running the episode again from its "
+                      "spec (`devigrasp bench … --video failures[:N]`).")
+    header = [CELL_FIELDS[i].capitalize() for i in shown] + ["Failed", "Reasons"] + (["Videos"] if videos else [])
+    return "\n".join(lines + [""] + _md_table(header, body)) + "\n"
+
+
 _PHASE_ORDER = ("approach", "align", "pregrasp", "grasp", "close", "lift", "hold", "wait", "retreat")
 
 
@@ -455,6 +495,9 @@ def write_report(out: str | os.PathLike, *, plots: bool = True, quiet: bool = Fa
     order = _orders(out, records)
     rows = summarize(records, order)
     text = render_table(rows, cell_errors(records))
+    failures = render_failures(records, rows, failure_videos(out, records))
+    if failures:
+        text = text + "\n" + failures
     phases = render_phases(records, order["policy"])
     if phases:
         text = text + "\n" + phases
