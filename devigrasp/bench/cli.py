@@ -39,6 +39,13 @@ def _csv(value: str) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()]
 
 
+EPISODES, SEEDS = 10, ["0"]
+"""``devigrasp bench``'s episodes per cell and seed, and seeds, without --episodes, --seeds or --suite."""
+
+GRID_FLAGS = ("policy", "level", "terrain", "motion", "objects")
+"""The flags that give the grid, which ``--suite`` sets itself."""
+
+
 # ---------------------------------------------------------------------------- devigrasp bench
 
 
@@ -60,13 +67,20 @@ def _bench_add(parser: argparse.ArgumentParser) -> None:
                         "dq2 (0.15-0.30 m/s) (default static; moving tables need flat or rough ground)")
     g.add_argument("--objects", default="seen", metavar="seen|unseen|PATH",
                    help="library split, or a .urdf/.obj/.stl file or a directory of them (default seen)")
-    g.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes per cell and seed (default 10)")
-    g.add_argument("--seeds", type=_csv, default=["0"], metavar="S[,S…]", help="seeds (default 0)")
+    g.add_argument("--episodes", type=int, metavar="N",
+                   help=f"episodes per cell and seed (default {EPISODES}; with --suite, the suite's)")
+    g.add_argument("--seeds", type=_csv, metavar="S[,S…]",
+                   help=f"seeds (default {','.join(SEEDS)}; with --suite, the suite's)")
     g.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS,
                    help=f"episode limit in high-level steps (default {DEFAULT_MAX_STEPS})")
     g.add_argument("--checkpoint", metavar="PATH|P=PATH[,…]", help="checkpoint of the learned policies")
     g.add_argument("--episode-fn", default=DEFAULT_EPISODE_FN, metavar="MODULE:FUNCTION",
                    help=f"the episode function (default {DEFAULT_EPISODE_FN})")
+    g.add_argument("--suite", choices=("paper", "quick"),
+                   help="every cell of the paper's tables instead of a grid given by --policy, --level, --terrain, "
+                        "--objects and --motion (paper: 10 episodes × seeds 0,1,2 a cell; quick: 2 × seed 0; "
+                        "devigrasp.bench.suite); the report adds tables.tex")
+    parser.set_defaults(grid_defaults={k: parser.get_default(k) for k in GRID_FLAGS})
     o = parser.add_argument_group("output and execution")
     o.add_argument("--out", type=Path, default=Path("outputs/bench"), metavar="DIR",
                    help="results folder; a rerun with the same DIR skips finished episodes (default outputs/bench)")
@@ -88,9 +102,12 @@ def _bench_main(args: argparse.Namespace) -> int:
 
     try:
         failure_videos = parse_video(args.video) if args.video else 0
+        if args.suite:
+            return _suite_main(args, failure_videos)
         config = BenchConfig(
             policies=args.policy, levels=args.level, terrains=args.terrain, objects=args.objects,
-            episodes=args.episodes, seeds=args.seeds, max_steps=args.max_steps,
+            episodes=EPISODES if args.episodes is None else args.episodes, seeds=args.seeds or SEEDS,
+            max_steps=args.max_steps,
             checkpoints=parse_checkpoints(args.checkpoint, args.policy), videos=args.videos,
             episode_fn=args.episode_fn, motions=args.motion)
         outcome = run_bench(config, args.out, workers=args.workers, ray=args.ray, quiet=args.quiet,
@@ -105,6 +122,27 @@ def _bench_main(args: argparse.Namespace) -> int:
         errored = f", {outcome.errors} errored" if outcome.errors else ""
         print(f"{outcome.ran} episodes run{errored}, {outcome.skipped} already in {args.out} "
               f"({outcome.wall_time_s:.1f} s); summary, table and plots in {args.out}")
+    return 0
+
+
+def _suite_main(args: argparse.Namespace, failure_videos: int) -> int:
+    from .suite import run_suite, suite_plan  # noqa: PLC0415
+
+    given = [f"--{k}" for k, default in args.grid_defaults.items() if getattr(args, k) != default]
+    if given:
+        raise BenchConfigError(f"--suite {args.suite} sets the cells itself; drop {', '.join(given)} "
+                               "(or drop --suite to run a grid of your own)")
+    policies = list(dict.fromkeys(p for g in suite_plan(args.suite) for p in g.policies))
+    outcomes = run_suite(args.suite, args.out, episodes=args.episodes, seeds=args.seeds,
+                         checkpoints=parse_checkpoints(args.checkpoint, policies), max_steps=args.max_steps,
+                         videos=args.videos, episode_fn=args.episode_fn, workers=args.workers, ray=args.ray,
+                         quiet=args.quiet, failure_videos=failure_videos)
+    if not args.quiet:
+        print((args.out / "table.md").read_text())
+        ran, skipped, errors = (sum(getattr(o, k) for o in outcomes) for k in ("ran", "skipped", "errors"))
+        errored = f", {errors} errored" if errors else ""
+        print(f"suite {args.suite}: {ran} episodes run{errored}, {skipped} already in {args.out} "
+              f"({sum(o.wall_time_s for o in outcomes):.1f} s); summary, table.md, tables.tex and plots in {args.out}")
     return 0
 
 

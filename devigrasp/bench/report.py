@@ -400,14 +400,22 @@ def _save(fig, path: Path) -> Path:
 
 
 def _level_plot(rows, metric: str, ylabel: str, path: Path) -> Path:
+    """A line per policy over the levels, in each (terrain, objects, motion) context that ran
+    the most levels (Table 2's, in a suite: the terrain, unseen and motion cells have fewer)."""
     fig, ax = _figure()
-    levels = list(dict.fromkeys(r["level"] for r in rows))
-    lines = group(rows, ("policy", "terrain", "objects"))
-    several = len({k[1:] for k in lines}) > 1
-    for (policy, terrain, objects), rs in lines.items():
+    context = lambda r: (r["terrain"], r["objects"], r.get("motion", "static"))  # noqa: E731
+    spans = {c: len({r["level"] for r in rows if context(r) == c}) for c in dict.fromkeys(map(context, rows))}
+    chosen = [c for c, n in spans.items() if n == max(spans.values())]
+    levels = list(dict.fromkeys(r["level"] for r in rows if context(r) in chosen))
+    lines: dict[tuple, list] = {}
+    for r in rows:
+        if context(r) in chosen:
+            lines.setdefault((r["policy"], *context(r)), []).append(r)
+    for (policy, terrain, objects, motion), rs in lines.items():
         got = {r["level"]: r[metric] for r in rs if r[metric] is not None}
         xs = [i for i, lvl in enumerate(levels) if lvl in got]
-        label = f"{policy} ({terrain}, {objects_label(objects)})" if several else policy
+        where = [terrain, objects_label(objects)] + ([motion] if motion != "static" else [])
+        label = f"{policy} ({', '.join(where)})" if len(chosen) > 1 else policy
         ax.plot(xs, [got[levels[i]] for i in xs], marker="o", label=label)
     ax.set_xticks(range(len(levels)), levels)
     ax.set_xlabel("degradation level")
