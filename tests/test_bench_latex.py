@@ -93,3 +93,14 @@ def test_report_latex_flag_writes_tables_tex_beside_table_md(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [(r["policy"], round(r["SR_lo"], 1), round(r["SR_hi"], 1)) for r in summary] == [
         ("raw", 4.6, 69.9), ("thm", 30.1, 95.4)]
+
+
+def test_moving_cells_stay_out_of_the_static_tables():
+    moving = [{**row("thm", "easy", 10.0, 140.0, 99.0, 0.5), "motion": "dq1", "pose_err_mm": 99.0},
+              {**row("thm", "easy", 20.0, 130.0, 98.0, 0.5), "motion": "dq2"}]
+    static = [{**r, "motion": "static", "pose_err_mm": 5.0 if r["policy"] == "thm" else None} for r in ROWS]
+    table = render_table(static + moving)
+    levels = table.split("## Visual degradation — terrain flat, objects seen")[1].split("## Visual degradation")[0]
+    assert "| thm | **75.3** | **54.8** | **0.291** | **70.0** [52–83] |" in levels and "140.0" not in levels
+    assert "5.0 / –" in levels and "99.0" not in levels.split("### Pose error")[1]
+    assert "140.0" not in render_latex(static + moving)

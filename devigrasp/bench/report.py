@@ -185,7 +185,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     lines = ["# DeViGrasp-Bench results", "",
              "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
              "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold.", ""]
-    by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows}
+    by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows
+          if r.get("motion", "static") == "static"}  # the moving cells have a section of their own
     for b in table_blocks(rows):
         cols, metrics = b.columns()
         body = _cells(cols, metrics)
