@@ -455,7 +455,7 @@ def test_importing_learning_does_not_import_torch():
 def test_shipped_checkpoints_load_and_act(name, kind):
     """``assets/models/<name>.pt`` loads with ``weights_only=True`` through the bench's loader,
     its JSON names the command that made it, and it returns a bounded 9-D action."""
-    from devigrasp.bench.runner import shipped_checkpoint
+    from devigrasp.bench.checkpoints import shipped_checkpoint
     from learning.policies import load_policy
 
     path = shipped_checkpoint(name)
