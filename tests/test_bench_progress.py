@@ -89,3 +89,12 @@ def test_a_terminal_gets_a_redrawn_bar_whose_postfix_names_the_cells():
     text = stream.getvalue()
     assert "\r" in text and "bench:" in text and "episodes (" not in text  # tqdm's bar, not the plain lines
     assert "SR 50.0% | thm/difficult 2/4 SR 50.0" in text
+
+
+def test_records_written_before_the_motion_field_count_in_their_static_cell():
+    stream = io.StringIO()
+    old = {k: v for k, v in rec("thm", "easy", True).items() if k != "motion"}
+    bar = Progress(1, [cell_of(rec("thm", "easy", True))] * 2, [old], stream=stream, every_n=1)
+    bar.add(rec("thm", "easy", False))
+    bar.close()
+    assert stream.getvalue().endswith("| SR 50.0% | thm/easy 2/2 SR 50.0\n")

@@ -15,7 +15,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import IO, Any
 
-from .metrics import CELL_FIELDS
+from .metrics import CELL_FIELDS, field_value
 from .spec import objects_label
 
 SHOWN_CELLS = 3
@@ -29,8 +29,9 @@ LINES_PER_RUN = 20
 
 
 def cell_of(record: Mapping[str, Any]) -> tuple:
-    """A record's (or an ``EpisodeSpec.to_dict()``'s) cell: its ``metrics.CELL_FIELDS`` values."""
-    return tuple(record.get(f) for f in CELL_FIELDS)
+    """A record's (or an ``EpisodeSpec.to_dict()``'s) cell: its ``metrics.CELL_FIELDS`` values
+    (a field's default where a record written before the field lacks it)."""
+    return tuple(field_value(record, f) for f in CELL_FIELDS)
 
 
 def _clock(seconds: float) -> str:
