@@ -104,3 +104,16 @@ def test_moving_cells_stay_out_of_the_static_tables():
     assert "| thm | **75.3** | **54.8** | **0.291** | **70.0** [52–83] |" in levels and "140.0" not in levels
     assert "5.0 / –" in levels and "99.0" not in levels.split("### Pose error")[1]
     assert "140.0" not in render_latex(static + moving)
+
+
+def test_moving_table_cells_get_the_papers_table_5():
+    cells = [({"motion": "dq1", "OSSR": 50.0}, "thm", 60.0, 70.0), ({"motion": "dq2", "OSSR": 30.0}, "thm", 40.0, 75.0),
+             ({"motion": "dq1", "OSSR": 86.7}, "oracle", 90.0, 60.0), ({"motion": "static", "OSSR": 76.7}, "thm", 80.0, 65.0)]
+    rows = [{**row(p, "difficult", sr, 90.0, asts, 0.3), **extra} for extra, p, sr, asts in cells]
+    table5 = render_latex(rows).split(r"\label{tab:levels-flat-seen}")[1]
+    assert r"\begin{tabular}{@{}ll*{3}{c}@{}}" in table5 and r"\label{tab:motions-flat-seen}" in table5
+    assert ("thm & static & 80.0 {\\scriptsize [63--90]} & 76.7 & 65.0 \\\\\n"
+            " & dq1 & 60.0 {\\scriptsize [42--75]} & 50.0 & 70.0 \\\\\n"
+            " & dq2 & 40.0 {\\scriptsize [25--58]} & 30.0 & 75.0 \\\\\n\\midrule\n"
+            "oracle & dq1 & \\textbf{90.0} {\\scriptsize [74--97]} & \\textbf{86.7} & \\textbf{60.0} \\\\") in table5
+    assert r"\label{tab:motions" not in render_latex(ROWS)                 # no moving cell, no Table 5

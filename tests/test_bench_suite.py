@@ -80,6 +80,7 @@ def test_cli_suite_quick_runs_every_cell_into_one_resumable_folder(tmp_path, cap
     tex = (out / "tables.tex").read_text()
     assert r"\label{tab:levels-flat-seen}" in tex and r"\label{tab:terrains-difficult-seen}" in tex
     assert r"\label{tab:ablation-difficult-flat-seen}" in tex and r"\label{tab:levels-flat-unseen}" in tex
+    assert r"\label{tab:motions-flat-seen}" in tex
     assert len(json.loads((out / "run.json").read_text())["runs"]) == 5
     assert cli_main(args) == 0                                   # resumes: nothing left to run
     assert len(read_records(out)) == len(records)

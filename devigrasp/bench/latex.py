@@ -3,8 +3,9 @@
 The same tables as ``table.md`` (``report.table_blocks``), laid out as the paper's: the levels
 table as its Table 2 (a column group of AES, ASTS, AS-L1 and SR per level), the ablation as
 its Table 3 (a row per student variant), the terrains as its Table 4 (a ``\\multirow`` per
-policy over its terrains). booktabs rules; the best value of each column in bold; each SR
-followed by its 95 % Wilson interval, ``70.0 {\\scriptsize [52--83]}``. The file needs
+policy over its terrains), the moving-table cells as its Table 5 (SR, OSSR and ASTS per
+level). booktabs rules; the best value of each column in bold; each SR followed by its 95 %
+Wilson interval, ``70.0 {\\scriptsize [52--83]}``. The file needs
 ``\\usepackage{booktabs}`` and ``\\usepackage{multirow}``.
 """
 
@@ -99,8 +100,49 @@ def _ablation(b: Block) -> list[str]:
                     rf"\label{{{_label('ablation', b.level, b.terrain, objects_label(b.objects))}}}", r"\end{table}"]
 
 
+_MOTION_METRICS = (("SR", 1, max), ("OSSR", 1, max), ("ASTS", 1, min))
+_MOTION_HEAD = {"SR": r"\textbf{SR} $\uparrow$", "OSSR": r"\textbf{OSSR} $\uparrow$",
+                "ASTS": r"\textbf{ASTS} $\downarrow$"}
+
+
+def _motions(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The paper's Table 5 for the moving-table cells, per (terrain, objects), as
+    ``report.motion_section`` lays it out: a row per (policy, motion), static rows first for
+    reference, per level SR with its interval, OSSR and ASTS."""
+    motion = lambda r: r.get("motion", "static")  # noqa: E731
+    lines: list[str] = []
+    for terrain, objects in dict.fromkeys((r["terrain"], r["objects"]) for r in rows if motion(r) != "static"):
+        here = [r for r in rows if (r["terrain"], r["objects"]) == (terrain, objects)]
+        pols = list(dict.fromkeys(r["policy"] for r in here if motion(r) != "static"))
+        levels = list(dict.fromkeys(r["level"] for r in here if motion(r) != "static"))
+        motions = sorted(dict.fromkeys(map(motion, here)), key=lambda m: m != "static")
+        by = {(r["policy"], r["level"], motion(r)): r for r in here}
+        keys = [(p, m) for p in pols for m in motions if any((p, lvl, m) in by for lvl in levels)]
+        metrics = [x for _ in levels for x in _MOTION_METRICS]
+        cols = [[by.get((p, lvl, m)) for p, m in keys] for lvl in levels for _ in _MOTION_METRICS]
+        body = _cells(cols, metrics, _bold, _tex_interval)
+        n = len(levels)
+        head = [r"\multirow{2}{*}{\textbf{Model}}", r"\multirow{2}{*}{\textbf{Motion}}"] + [
+            rf"\multicolumn{{3}}{{c}}{{\textbf{{{tex(lvl.capitalize())}}}}}" for lvl in levels]
+        lines += [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2.3pt}",
+                  rf"\begin{{tabular}}{{@{{}}ll*{{{3 * n}}}{{c}}@{{}}}}", r"\toprule", _row(head),
+                  " ".join(rf"\cmidrule(lr){{{3 + 3 * g}-{5 + 3 * g}}}" for g in range(n)),
+                  _row(["", ""] + [_MOTION_HEAD[m] for _ in levels for m, _, _ in _MOTION_METRICS]), r"\midrule"]
+        for i, (p, m) in enumerate(keys):
+            if i and p != keys[i - 1][0]:
+                lines.append(r"\midrule")
+            lines.append(_row([tex(p) if i == 0 or p != keys[i - 1][0] else "", tex(m)]
+                              + [body[j][i].replace("–", "--") for j in range(len(cols))]))
+        lines += [r"\bottomrule", r"\end{tabular}",
+                  rf"\caption{{Moving tables (DQ-Bench motions), {tex(terrain)} terrain, "
+                  rf"{tex(objects_label(objects))} objects: SR and OSSR in percent. Best per column in bold.}}",
+                  rf"\label{{{_label('motions', terrain, objects_label(objects))}}}", r"\end{table}", ""]
+    return lines
+
+
 def render_latex(rows: Sequence[Mapping[str, Any]]) -> str:
-    """``tables.tex`` from summary rows: one table per ``report.table_blocks`` block."""
+    """``tables.tex`` from summary rows: one table per ``report.table_blocks`` block, then
+    the moving-table cells' Table 5."""
     out = [r"% DeViGrasp-Bench tables (devigrasp report DIR --latex); needs \usepackage{booktabs,multirow}.", ""]
     for b in table_blocks(rows):
         if b.kind == "levels":
@@ -111,4 +153,5 @@ def render_latex(rows: Sequence[Mapping[str, Any]]) -> str:
         else:
             out += _ablation(b)
         out.append("")
+    out += _motions(rows)
     return "\n".join(out).rstrip() + "\n"
