@@ -503,7 +503,7 @@ class ThmEstimator(Estimator):
 
     Args:
         views: view names in order (observations of other views raise).
-        capacity, hold, inertia, max_age: see :class:`~perception.memory.TargetRecovery`.
+        capacity, hold, inertia, max_age, velocity_gain: see :class:`~perception.memory.TargetRecovery`.
     """
 
     name = "thm"
@@ -516,9 +516,11 @@ class ThmEstimator(Estimator):
         hold: int = 3,
         inertia: float = 3.0,
         max_age: int | None = None,
+        velocity_gain: float = 0.0,
         **kw,
     ) -> None:
-        self.recovery = TargetRecovery(views, capacity=capacity, hold=hold, inertia=inertia, max_age=max_age)
+        self.recovery = TargetRecovery(views, capacity=capacity, hold=hold, inertia=inertia, max_age=max_age,
+                                       velocity_gain=velocity_gain)
         self.last = None
         super().__init__(**kw)
 

@@ -28,6 +28,13 @@ with freshness ``f(a) = 1 - a / (K + 1)`` for an observation of age ``a`` steps.
   ``phi(a_rec)`` -- it fades while no evidence arrives but the hypothesis stays available.
   ``inertia`` > 0 sets how strongly the recursion smooths (1 = plain gated average).
 
+A moving target (``velocity_gain`` > 0): the recovery's world point also carries a velocity
+[m/step], an alpha-beta tracker on the recursion. The previous recovery enters the mix
+where that velocity has carried it, each step's correction of the point feeds the velocity
+by ``velocity_gain``, and a recovery held without evidence moves on at it. A long recursion
+then follows a target that moves instead of lagging behind it; with the default 0 it is the
+paper's recursion unchanged.
+
 Every hypothesis carries its descriptor ``tau`` and, where the views supplied them, a world
 point (the same gates apply), so the 3-D ``thm`` estimator and a learned policy share it.
 """
@@ -210,6 +217,9 @@ class TargetRecovery:
         inertia: weight multiplier of the previous recovery in its gate (> 0).
         max_age: steps without evidence after which the recovery turns invalid; None (the
             paper's persistent descriptor) keeps it valid forever once initialised.
+        velocity_gain: gain (>= 0) of the recovery point's velocity on each step's correction;
+            0 (the paper) keeps no velocity.
+        min_speed: [m/step] below it the velocity is not applied (0.004: 2.5 cm/s at 6.25 Hz).
     """
 
     def __init__(
@@ -220,6 +230,8 @@ class TargetRecovery:
         hold: int = 3,
         inertia: float = 3.0,
         max_age: int | None = None,
+        velocity_gain: float = 0.0,
+        min_speed: float = 0.004,
     ) -> None:
         self.views = tuple(views)
         if not self.views:
@@ -227,6 +239,8 @@ class TargetRecovery:
         self.hold = _v.integer("hold", hold, lo=0)
         self.inertia = _v.real("inertia", inertia, lo=0.0)
         self.max_age = None if max_age is None else _v.integer("max_age", max_age, lo=0)
+        self.velocity_gain = _v.real("velocity_gain", velocity_gain, lo=0.0)
+        self.min_speed = _v.real("min_speed", min_speed, lo=0.0)
         self.memories = {v: TargetHoldMemory(capacity, self.hold) for v in self.views}
         self.reset()
 
@@ -237,6 +251,8 @@ class TargetRecovery:
         self._rec_point: np.ndarray | None = None
         self._rec_conf = 0.0
         self._rec_step = 0  # step of the last current/memory evidence
+        self.velocity = np.zeros(3)
+        """[m/step] of the recovery's world point (stays 0 without ``velocity_gain``)"""
 
     def _phi(self, age: int) -> float:
         return 1.0 / (1.0 + age / max(self.hold, 1))
@@ -351,13 +367,21 @@ class TargetRecovery:
                 conf += l_rec * self._rec_conf
             self._rec_tau = tau
             self._rec_conf = min(conf, 1.0)
-            self._rec_point = self._mix_points(cur, mem, l_cur, l_mem, l_rec)
+            steps = step - self._rec_step
+            ahead = None
+            if self._rec_point is not None and self.velocity_gain > 0.0:
+                ahead = self._rec_point + self.moving_velocity * steps  # where the target has moved on to
+            point = self._mix_points(cur, mem, l_cur, l_mem, l_rec, previous=ahead)
+            if ahead is not None and point is not None and steps > 0:
+                self.velocity = self.velocity + self.velocity_gain * (point - ahead) / steps
+            self._rec_point = point
             self._rec_step = step
         age = step - self._rec_step
         valid = self.max_age is None or age <= self.max_age
+        point = None if self._rec_point is None else self._rec_point + self.moving_velocity * age
         rec = Hypothesis(
             tau=self._rec_tau.copy(),
-            point=None if self._rec_point is None else self._rec_point.copy(),
+            point=point,
             confidence=self._rec_conf * self._phi(age),
             valid=valid,
             age=age,
@@ -365,14 +389,25 @@ class TargetRecovery:
         )
         return RecoveryOutput(cur, mem, rec, (l_cur, l_mem, l_rec))
 
-    def _mix_points(self, cur: Hypothesis, mem: Hypothesis, l_cur: float, l_mem: float, l_rec: float):
-        """Apply the gates to the world points, renormalising over the terms that have one."""
+    @property
+    def moving_velocity(self) -> np.ndarray:
+        """``velocity`` where it is above ``min_speed`` [m/step], else zero: a still target's
+        velocity estimate wanders with the noise, and would carry the recovery off."""
+        if float(np.linalg.norm(self.velocity)) > self.min_speed:
+            return self.velocity
+        return np.zeros(3)
+
+    def _mix_points(self, cur: Hypothesis, mem: Hypothesis, l_cur: float, l_mem: float, l_rec: float,
+                    previous: np.ndarray | None = None):
+        """Apply the gates to the world points, renormalising over the terms that have one
+        (``previous``: the previous recovery's point, by default where it was)."""
         acc = np.zeros(3)
         w = 0.0
-        for lam, p in ((l_cur, cur.point), (l_mem, mem.point), (l_rec, self._rec_point)):
+        prev = self._rec_point if previous is None else previous
+        for lam, p in ((l_cur, cur.point), (l_mem, mem.point), (l_rec, prev)):
             if lam > 0.0 and p is not None:
                 acc += lam * p
                 w += lam
         if w <= 0.0:
-            return self._rec_point
+            return prev
         return acc / w

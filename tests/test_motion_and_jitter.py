@@ -171,3 +171,34 @@ def test_without_jitter_the_views_are_the_plain_render():
         assert np.array_equal(plain.mask, again.mask) and np.array_equal(plain.depth, again.depth)
     finally:
         task.close()
+
+
+# ------------------------------------------------------------------ the policy's motion model
+
+
+def _pose(x, y, yaw=0.0):
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:2, 3] = x, y
+    return T
+
+
+def test_target_motion_calls_a_jittered_still_target_still_and_fits_a_moving_one():
+    from devigrasp.policies.classical.motion import TargetMotion
+
+    rng = np.random.default_rng(3)
+    still, moving = TargetMotion(), TargetMotion()
+    flags = []
+    for k in range(60):
+        t = 0.16 * k
+        e = rng.normal(0.0, 0.01, 2)  # a fused estimate's centimetre of jitter
+        still.update(t, _pose(1.5 + e[0], e[1]))
+        moving.update(t, _pose(1.5 + e[0], 0.12 * t + e[1], 0.2 * t))
+        flags.append(still.moving)
+    assert not any(flags) and not still.velocity.any()
+    assert moving.moving
+    np.testing.assert_allclose(moving.velocity[:2], [0.0, 0.12], atol=0.02)
+    assert abs(moving.yaw_rate - 0.2) < 0.02
+    ahead = moving.predict(_pose(1.5, 0.0), 0.5)
+    np.testing.assert_allclose(ahead[:2, 3], [1.5, 0.06], atol=0.011)
+    assert still.predict(_pose(1.5, 0.0), 0.5)[1, 3] == 0.0

@@ -84,3 +84,43 @@ def test_recovery_gates_follow_reliability():
     # current summary weighted by reliability: (0.9 * 1 + 0.1 * 0) / (1.0 + eps)
     assert out.current.point[0] == pytest.approx(0.9, abs=1e-5)
     assert out.current.confidence == pytest.approx(0.82, abs=1e-5)
+
+
+def _track(gain: float, speed: float, steps: int = 150, seed: int = 0, drop: float = 0.35):
+    """Median horizontal error [m] of a 30-inertia recovery on a target moving at ``speed``
+    [m/s] (6.25 Hz steps), seen by two views with 4 cm jitter and 35 % dropped views."""
+    rng = np.random.default_rng(seed)
+    rec = TargetRecovery(("forward", "wrist"), inertia=30.0, velocity_gain=gain)
+    errors = []
+    for k in range(steps):
+        truth = np.array([1.5, speed * 0.16 * k, 0.7])
+        views = [ViewObservation(view=v, time=0.16 * k, tau=np.array([0.5, 0.5, 1.0]), reliability=0.8,
+                                 valid=True, point=truth + np.clip(rng.standard_normal(3) * 0.04, -0.07, 0.07))
+                 for v in ("forward", "wrist") if rng.random() >= drop]
+        out = rec.update(views, k)
+        if k >= 30:
+            errors.append(np.linalg.norm((out.recovery.point - truth)[:2]))
+    return float(np.median(errors))
+
+
+def test_a_recovery_with_velocity_follows_a_moving_target_and_still_holds_a_still_one():
+    moving = [(_track(0.0, 0.1, seed=s), _track(0.05, 0.1, seed=s)) for s in range(3)]
+    assert all(plain > 0.15 and tracked < 0.03 for plain, tracked in moving), moving  # lag 0.2 m → cm
+    still = [(_track(0.0, 0.0, seed=s), _track(0.05, 0.0, seed=s)) for s in range(3)]
+    assert all(tracked < plain + 0.004 for plain, tracked in still), still
+
+
+def test_a_held_recovery_moves_on_at_its_velocity_and_a_plain_one_stays():
+    for gain in (0.0, 0.05):
+        rec = TargetRecovery(("forward",), inertia=1.0, velocity_gain=gain)
+        for k in range(80):
+            p = np.array([1.0, 0.01 * k, 0.5])
+            rec.update([ViewObservation(view="forward", time=k, tau=np.zeros(3), reliability=1.0, valid=True,
+                                        point=p)], k)
+        # past the hold horizon (K = 3) the memory has nothing: the recovery alone carries on
+        last = rec.update([], 85).recovery.point
+        later = rec.update([], 90).recovery.point
+        if gain:
+            np.testing.assert_allclose(later - last, [0.0, 0.05, 0.0], atol=2e-3)
+        else:
+            np.testing.assert_array_equal(later, last)

@@ -16,8 +16,10 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
 - with a ``motion`` other than ``static`` (DQ-Bench, ``sim.motion``), the table and the object
   on it move sideways and may turn. The table is a kinematic body: each control tick it is
   placed at the tick's mid-point pose with its velocity, so friction carries the object
-  (a few mm of slip over 24 s of ``dq2``). It does not collide with the trunk and the legs,
-  which it would shove with unbounded force; the arm and the gripper still touch it.
+  (a few mm of slip over 24 s of ``dq2``). It does not collide with the robot: a kinematic
+  body cannot be pushed back, and a jaw brushing its top, or a leg or the arm touching its
+  edge, was dragged or shoved with unbounded force (a jaw scraping the top flicked the object
+  off; the arm hit by an edge felled the robot). It still carries and supports the object.
 
 ``reset`` rebuilds only what changed while nothing has been simulated: the robot is re-posed,
 the terrain rebuilt only for ``rough`` (new heights per seed) or a new config, table and
@@ -274,9 +276,8 @@ class World:
         self.table_path = TablePath(motion, table_x, 0.0) if motion.moving else None
         self._table_z = bottom + half[2]
         if self.table_path is not None:
-            for name, link in self._handles.link_index.items():
-                if not name.startswith(("link0", "gripper", "grasp_point")):
-                    pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, link, 0, physicsClientId=c)
+            for link in self._handles.link_index.values():
+                pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, link, 0, physicsClientId=c)
             pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, -1, 0, physicsClientId=c)
             lin, w = self.table_path.velocity()
             pb.resetBaseVelocity(self.table_id, lin.tolist(), [0.0, 0.0, w], physicsClientId=c)

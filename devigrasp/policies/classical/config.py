@@ -19,13 +19,16 @@ JAWS_SHUT = 0.02
 ESTIMATOR_OPTIONS = {
     "ema": {"alpha": 0.3},
     "kalman": {"r0": 0.045, "accel_std": 0.002},
-    "thm": {"inertia": 30.0},
+    "thm": {"inertia": 30.0, "velocity_gain": 0.05},
 }
 """Estimator settings for a static table-top target. EMA keeps the paper's VBC+EMA α = 0.3.
 The pose fits are millimetre-exact before the jitter, so what is left to average is the
 jitter: Kalman's R₀ (0.045 m) is the per-axis jitter of ``difficult``, its acceleration noise
 small; THM's recovery inertia 30 (``perception`` defaults to 3) averages the persistent
-hypothesis over ~30 measurements."""
+hypothesis over ~30 measurements; so long a recursion lags 0.2 m behind a table moving at
+7.5 cm/s, and its point carries a velocity (``velocity_gain`` 0.05: on synthetic 4 cm jitter
+the lag falls to 12 mm at 7.5 cm/s and 20 mm at 15 cm/s, a still target's error rises from
+6.7 to 8.6 mm)."""
 
 
 class Phase(str, enum.Enum):
@@ -55,6 +58,18 @@ class ClassicalConfig:
     """[rad]"""
     k_v: float = 1.2
     k_omega: float = 1.5
+    intercept_speed: float = 0.2
+    """[m/s] the walk's speed for the intercept lead (the gait makes 0.21 at full command)."""
+    intercept_extra: float = 1.5
+    """[s] added to the walk in the intercept lead: the align and the reach to the pre-grasp."""
+    max_intercept_lead: float = 3.0
+    """[s] the approach never aims further ahead of a moving target than this."""
+    motion_lead: float = 0.3
+    """[s] the hand's goal leads a moving target by this (the step's 0.16 s and the arm's lag)."""
+    pace_gain: float = 0.5
+    """[1/s] pull of the pacing base back to where the target stood at the plan."""
+    pace_speed: float = 0.15
+    """[m/s] forward/back speed limit of the base keeping pace with a moving target."""
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
     pregrasp_offset_min: float = 0.065

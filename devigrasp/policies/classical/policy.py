@@ -12,6 +12,12 @@ target no camera has a line of sight to (the open jaws stand in front of it:
 ``perception.point_visibility``) is hidden, not lost, and its estimate is held up to
 ``occluded_max_age`` steps; a ``retreat`` backs off to a fixed pose and needs no target.
 
+**A moving target** (a table that moves, DQ-Bench; ``TargetMotion``): the approach heads for
+where the target will be when the base gets there; from the align on, the base keeps pace
+(holding the target where it was when the grasp was planned), the plan's pre-grasp and grasp
+poses ride with the object, and the hand's goal leads it by ``motion_lead``. A still target
+meets none of this.
+
 **What the policy knows.** The robot's own pose (odometry) and arm state; the identity of the
 object (its size and candidate set, as a known-object grasp pipeline does); and, per step, the
 *estimate* of the target's 3-D position from the configured estimator (``raw``, ``ema``,
@@ -47,9 +53,23 @@ from ...task.grasp_task import ACTION_SCALE, StepObservation, normalize_action
 from .config import CLASSICAL_ESTIMATORS, ESTIMATOR_OPTIONS, JAWS_SHUT, ClassicalConfig, Phase
 from .geometry import pose, rpy_delta, wrap_half_turn, yaw_of
 from .lift import LiftPath
+from .motion import TargetMotion
+
+STEP_S = 0.16
+"""[s] one high-level step (DESIGN §3)."""
 from .planning import GraspPlanner
 from .table_face import TableFace
 from .target import TargetTracker, box_model
+
+
+def _planar(forward: float, turn: float) -> np.ndarray:
+    """4×4 motion of a frame that advances ``forward`` [m] along its x while turning ``turn``
+    [rad] about its z (the chord of the arc)."""
+    T = np.eye(4)
+    c, s = math.cos(turn), math.sin(turn)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[0, 3], T[1, 3] = forward * math.cos(0.5 * turn), forward * math.sin(0.5 * turn)
+    return T
 
 
 class ClassicalGraspPolicy:
@@ -76,6 +96,7 @@ class ClassicalGraspPolicy:
         self.table = TableFace(cfg)
         self.planner = GraspPlanner(cfg, self.ik, None if self.estimator is None else self.target.uncertainty)
         self.lift = LiftPath(cfg, self.planner)
+        self.motion = TargetMotion()
         self.cfg = cfg
         self.phase = Phase.APPROACH
         self.log: list[str] = []
@@ -105,6 +126,9 @@ class ClassicalGraspPolicy:
         self.target.reset(getattr(obs, "object_model", None) or box_model(self.size))
         self.planner.reset(grasps, self.size, com, getattr(obs, "object_category", None), self.target.symmetry)
         self.table.reset()
+        self.motion.reset()
+        self._estimate_now = None
+        self._last_time = None
         self.pose_estimate = None
         self.committed_pose = None
         self.commits = 0
@@ -141,6 +165,11 @@ class ClassicalGraspPolicy:
     def _estimate_object(self, obs: StepObservation):
         """World 4×4 object pose hypothesis, or None when the target is lost."""
         fwd = obs.views.get("forward")
+        last = getattr(self, "_last_time", None)
+        if self.motion.moving and self.table.point is not None and last is not None:
+            # the table's face moves with the target it carries
+            self.table.point = self.table.point + self.motion.velocity * (obs.time - last)
+        self._last_time = obs.time
         if fwd is not None and self.phase == Phase.APPROACH and self.object_world is not None:
             self.table.update(obs, fwd, self.object_world)
         if self.estimator is None:
@@ -154,7 +183,12 @@ class ClassicalGraspPolicy:
         so that base drift after planning is compensated); ``max_step`` [m] caps the goal's
         travel per step (the command's own limit otherwise)."""
         self._aim = T_world_target
-        T_target = np.linalg.inv(obs.arm_base_world) @ T_world_target
+        T_ab = obs.arm_base_world
+        if self.motion.moving and (v or omega):
+            # the goal lives in the arm-base frame, which the base carries on during the step:
+            # aim from where the commanded walk and turn put it
+            T_ab = T_ab @ _planar(v * STEP_S, omega * STEP_S)
+        T_target = np.linalg.inv(T_ab) @ T_world_target
         u = np.zeros(9)
         goal = obs.ee_goal
         dp = T_target[:3, 3] - goal[:3]
@@ -176,7 +210,11 @@ class ClassicalGraspPolicy:
         ang = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))
         goal_dp = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
         k = 1.0 if tight else 2.0
-        return goal_dp < 1e-3 and dp < self.cfg.position_tolerance * k and ang < self.cfg.rotation_tolerance * k
+        # a moving target's pose moves on between steps: goal and hand trail it by up to a step
+        trail = float(np.linalg.norm(self.motion.velocity)) * STEP_S if self.motion.moving else 0.0
+        on_goal = self.cfg.position_tolerance + trail if self.motion.moving else 1e-3
+        return (goal_dp < on_goal and dp < self.cfg.position_tolerance * k + trail
+                and ang < self.cfg.rotation_tolerance * k)
 
     def _start_lift(self, obs: StepObservation) -> None:
         """LIFT from the plan's grasp (``LiftPath.start``)."""
@@ -207,11 +245,42 @@ class ClassicalGraspPolicy:
         self.phase, self._counter = Phase.RETREAT, 0
         self.log.append(f"{obs.step}: {why}: retreat and re-plan")
 
-    def _set_plan(self, plan) -> None:
+    def _set_plan(self, plan, obs: StepObservation | None = None) -> None:
         """Adopt ``plan`` and remember the object pose it was made for (``replan_distance``,
-        ``replan_yaw``)."""
+        ``replan_yaw``; a moving target: the plan's poses in the object frame, and where the
+        target stood from the arm base)."""
         self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
         self._plan_yaw = yaw_of(self.object_world)
+        inv = np.linalg.inv(self.object_world)
+        self._plan_rel = (inv @ plan[1], inv @ plan[2])
+        if obs is not None:
+            p = (np.linalg.inv(obs.arm_base_world) @ self.object_world)[:3, 3]
+            self._plan_seen = (math.hypot(p[0], p[1]), math.atan2(p[1], p[0]))
+
+    def _follow_plan(self) -> None:
+        """The plan's grasp and pre-grasp poses on the object where it is now (a moving target)."""
+        rel_grasp, rel_pre = self._plan_rel
+        p = self._plan
+        self._plan = (p[0], self.object_world @ rel_grasp, self.object_world @ rel_pre, *p[3:])
+
+    def _pace(self, obs: StepObservation) -> tuple[float, float]:
+        """(v, ω) that keep a moving target where it stood from the arm base when the grasp
+        was planned (``_plan_seen``), within the command's limits; (0, 0) for a still one."""
+        seen = getattr(self, "_plan_seen", None)
+        if not self.motion.moving or self.object_world is None or seen is None:
+            return 0.0, 0.0
+        T_ab_inv = np.linalg.inv(obs.arm_base_world)
+        p = (T_ab_inv @ self.object_world)[:3, 3]
+        vel = T_ab_inv[:3, :3] @ self.motion.velocity  # the target's velocity in the arm-base frame
+        dist, bearing = math.hypot(p[0], p[1]), math.atan2(p[1], p[0])
+        radial = np.array([p[0], p[1]]) / max(dist, 1e-6)
+        cfg = self.cfg
+        # feed-forward: walk and turn as the target moves (its range and bearing rates), plus a
+        # gentle pull back to where it stood (the gait's sway makes a stiff loop chatter)
+        v = float(np.dot(vel[:2], radial)) + cfg.pace_gain * (dist - seen[0])
+        omega = (radial[0] * vel[1] - radial[1] * vel[0]) / max(dist, 0.2) + cfg.pace_gain * (bearing - seen[1])
+        return (float(np.clip(v, -cfg.pace_speed, cfg.pace_speed)),
+                float(np.clip(omega, -ACTION_SCALE[8], ACTION_SCALE[8])))
 
     def _dropped(self, obs: StepObservation) -> np.ndarray:
         """The object slipped out of the jaws in LIFT/HOLD: give the candidate up, open and
@@ -335,6 +404,22 @@ class ClassicalGraspPolicy:
         self.log.append(f"{obs.step}: adopted candidate {index} (score {plan[0]:.2f})")
         return True
 
+    def _lead(self, obs: StepObservation, T_obj: np.ndarray) -> float:
+        """[s] how far ahead of a moving target the policy aims: in the approach, the walk to
+        the standoff at ``cfg.intercept_speed`` plus the time the grasp takes to set up
+        (``intercept_extra``); later, the command's lag (``motion_lead``)."""
+        if not self.motion.moving:
+            return 0.0
+        cfg = self.cfg
+        if self.phase == Phase.APPROACH:
+            p = (np.linalg.inv(obs.arm_base_world) @ T_obj)[:3, 3]
+            left = max(0.0, math.hypot(p[0], p[1]) - cfg.standoff)
+            # the set-up time fades out over the last 0.3 m: at the standoff the base faces the
+            # target itself (a lead that stays ahead of it would be chased for ever)
+            lead = left / cfg.intercept_speed + cfg.intercept_extra * min(1.0, left / 0.3)
+            return max(cfg.motion_lead, min(cfg.max_intercept_lead, lead))
+        return cfg.motion_lead
+
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
         self._aim = None
@@ -373,7 +458,9 @@ class ClassicalGraspPolicy:
             self.phase = self._resume
             self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
         if T_obj is not None and not holding_phase:
-            self.object_world = T_obj
+            self._estimate_now = T_obj
+            self.motion.update(obs.time, T_obj)
+            self.object_world = self.motion.predict(T_obj, self._lead(obs, T_obj))
             if self.estimator is not None:
                 self.pose_estimate = T_obj
 
@@ -410,7 +497,11 @@ class ClassicalGraspPolicy:
             if abs(bearing) > 0.4:
                 v = min(v, 0.05)
             omega = float(np.clip(cfg.k_omega * bearing, -ACTION_SCALE[8], ACTION_SCALE[8]))
-            if (abs(err) < tol or err < 0) and abs(bearing) < cfg.heading_tolerance:
+            # a moving target drifts off the heading as the base turns after it: the arm's
+            # lateral reach makes up the rest
+            heading_tol = cfg.heading_tolerance * (3.0 if self.motion.moving else 1.0)
+            near = abs(err) < tol or (err < 0 and not self.motion.moving)
+            if near and abs(bearing) < heading_tol:
                 self.phase, self._counter = Phase.ALIGN, 0
                 where = f", table face {edge:.2f} m" if edge is not None else ""
                 self.log.append(f"{obs.step}: at standoff ({dist:.2f} m{where}): align")
@@ -426,10 +517,19 @@ class ClassicalGraspPolicy:
             self._align_hist.append(self.object_world[:3, 3].copy())
             recent = np.array(self._align_hist[-cfg.converge_window:])
             converged = len(recent) >= cfg.converge_window and float(recent.std(axis=0).max()) < cfg.converge_std
+            if self.motion.moving:
+                # the target does not stand still for the base to settle: plan on the fitted
+                # motion once it has the window
+                settled = converged = len(recent) >= cfg.converge_window
             # after three fruitless re-approaches, re-plan only every ~12 steps (each plan runs
             # the IK on every candidate; nothing changes while the object stays out of reach)
             wait = 3 if self._unreachable < 3 else 12
             if self._counter < wait or ((not settled or not converged) and self._counter < cfg.max_align_steps):
+                if self.motion.moving:  # keep the target at the standoff, dead ahead
+                    p = (T_ab_inv @ self.object_world)[:3, 3]
+                    v = float(np.clip(cfg.k_v * (math.hypot(p[0], p[1]) - cfg.standoff), -cfg.pace_speed, cfg.pace_speed))
+                    omega = float(np.clip(cfg.k_omega * math.atan2(p[1], p[0]), -ACTION_SCALE[8], ACTION_SCALE[8]))
+                    return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, v, omega]))
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             plan = self.planner.plan(obs, self.object_world)
             if plan is None and self.planner.excluded and self._unreachable >= 1:
@@ -445,7 +545,11 @@ class ClassicalGraspPolicy:
                 p = (T_ab_inv @ self.object_world)[:3, 3]
                 self._unreachable += 1
                 self.log.append(f"{obs.step}: no reachable candidate at {p[0]:.2f} m: re-approach")
-                self.cfg = replace(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
+                if self.motion.moving:
+                    # a moving target drifts between tries: walk back out to the usual standoff
+                    self.cfg = replace(self.cfg, standoff=ClassicalConfig.standoff)
+                else:
+                    self.cfg = replace(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
                 self.phase = Phase.APPROACH
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             back_off = float(np.linalg.norm(plan[2][:3, 3] - plan[1][:3, 3]))
@@ -461,14 +565,16 @@ class ClassicalGraspPolicy:
                 self.log.append(f"{obs.step}: back-off {back_off * 1e3:.0f} mm only, table face {edge:.2f} m:"
                                 " step in")
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
-            self._set_plan(plan)
+            self._set_plan(plan, obs)
             self._align_hist = []
             self._phase_steps = 0
             self.phase = Phase.PREGRASP
             self.log.append(f"{obs.step}: candidate {plan[4]} (score {plan[0]:.2f}, width {plan[3]*1000:.0f} mm,"
                             f" back-off {back_off * 1e3:.0f} mm)")
 
-        if self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
+        if self.motion.moving and self._plan is not None and self.phase in (Phase.PREGRASP, Phase.GRASP, Phase.CLOSE):
+            self._follow_plan()
+        elif self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
             moved = np.linalg.norm(self.object_world[:3, 3] - self._plan_origin)
             turned = 0.0
             if self.estimator is None:
@@ -484,7 +590,7 @@ class ClassicalGraspPolicy:
                 if plan is None:
                     plan = self.planner.plan(obs, self.object_world)
                 if plan is not None:
-                    self._set_plan(plan)
+                    self._set_plan(plan, obs)
                     how = f", turned {math.degrees(turned):.0f}°" if self.estimator is None else ""
                     self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm{how}: re-planned (candidate {plan[4]})")
 
@@ -502,10 +608,12 @@ class ClassicalGraspPolicy:
             pre = self._plan[2]
             if self._reached(obs, pre):
                 self.phase, self._gap_hist = Phase.GRASP, []
-                # the final advance starts from this belief (the benchmark's pose error)
-                self.committed_pose = self.object_world.copy()
+                # the final advance starts from this belief (the benchmark's pose error: the
+                # estimate of this step, not the lead a moving target is aimed with)
+                self.committed_pose = (self._estimate_now if self._estimate_now is not None
+                                       else self.object_world).copy()
                 self.commits += 1
-            return self._toward(obs, pre, g_open)
+            return self._toward(obs, pre, g_open, *self._pace(obs))
 
         if self.phase == Phase.GRASP:
             target = self._plan[1]
@@ -525,7 +633,7 @@ class ClassicalGraspPolicy:
                     self._fail_candidate(obs, "blocked short of the grasp")
                 else:
                     self.phase, self._counter = Phase.CLOSE, 0
-            return self._toward(obs, target, g_open, max_step=cfg.grasp_speed)
+            return self._toward(obs, target, g_open, *self._pace(obs), max_step=cfg.grasp_speed)
 
         if self.phase == Phase.CLOSE:
             self._counter += 1
@@ -536,14 +644,14 @@ class ClassicalGraspPolicy:
                 if aperture < cfg.min_pinch_fraction * width and self._retries < cfg.max_retries:
                     self._retries += 1
                     self._fail_candidate(obs, f"pinched {aperture * 1e3:.0f} mm of a {width * 1e3:.0f} mm grasp")
-                    return self._toward(obs, self._plan[1], self._close_command())
+                    return self._toward(obs, self._plan[1], self._close_command(), *self._pace(obs))
                 self._start_lift(obs)
                 self.log.append(f"{obs.step}: holding (aperture {abs(obs.gripper_q):.2f} rad): lift")
             elif self._counter >= cfg.close_steps and fully_closed:
                 if self._retries < cfg.max_retries:
                     self._retries += 1
                     self._fail_candidate(obs, "closed on nothing")
-            return self._toward(obs, self._plan[1], self._close_command())
+            return self._toward(obs, self._plan[1], self._close_command(), *self._pace(obs))
 
         if self.phase == Phase.RETREAT:
             self._counter += 1
