@@ -61,6 +61,9 @@ class ControlBridge:
         self._torque_sel = np.array([k for k in range(model.n_joints) if k != g])
         self.gripper_pb = self.pb_index[g]
         self.foot_links = np.array([link_by_name[f] for f in model.spec.foot_frames])
+        self._foot_slot = {int(link): k for k, link in enumerate(self.foot_links)}
+        """PyBullet link index → foot number: a dict lookup per contact point (a held object
+        brings dozens of jaw contacts every tick)."""
         self.read_contacts = read_contacts
         self.state = RobotState(model.n_joints)
         self.safe = SafeHold(model.n_joints)
@@ -85,10 +88,11 @@ class ControlBridge:
             s.dq[k] = j[1]
         if self.read_contacts:
             s.contacts[:] = False
+            slot = self._foot_slot
             for cp in pb.getContactPoints(bodyA=r, physicsClientId=c):
-                hit = np.flatnonzero(self.foot_links == cp[3])
-                if hit.size:
-                    s.contacts[hit[0]] = True
+                k = slot.get(cp[3])
+                if k is not None:
+                    s.contacts[k] = True
         return s
 
     def apply(self, act: Actuation) -> None:
