@@ -94,8 +94,18 @@ class Estimator(ABC):
         self.descriptor = descriptor
         self.reset()
 
+    #: whether the caller knows the target to be moving (``set_moving``)
+    moving = False
+
+    def set_moving(self, moving: bool) -> None:
+        """Say whether the target moves (e.g. a caller's fit of the recent estimates). An
+        estimator built with settings for a moving target (``moving_*`` options) uses them
+        while this is True; the others ignore it."""
+        self.moving = bool(moving)
+
     def reset(self) -> None:
         """Forget everything (start of an episode)."""
+        self.moving = False
         self._previous: dict = {}
         self._time: float | None = None
         self._step = -1
@@ -304,14 +314,16 @@ class EmaEstimator(_HoldBase):
 
     Args:
         alpha: smoothing factor in (0, 1] (default 0.3).
+        moving_alpha: the factor while ``set_moving(True)`` (None: ``alpha``).
         weighting, max_age: as for :class:`RawEstimator`.
     """
 
     name = "ema"
     yaw_mode = "ema"
 
-    def __init__(self, *, alpha: float = 0.3, **kw) -> None:
+    def __init__(self, *, alpha: float = 0.3, moving_alpha: float | None = None, **kw) -> None:
         self.alpha = _v.real("alpha", alpha, lo=1e-6, hi=1.0)
+        self.moving_alpha = None if moving_alpha is None else _v.real("moving_alpha", moving_alpha, lo=1e-6, hi=1.0)
         super().__init__(**kw)
 
     def _update(self, obs, dt):
@@ -322,7 +334,7 @@ class EmaEstimator(_HoldBase):
         if self._x is None:
             self._x, self._conf = np.array(z, dtype=float), c
         else:
-            a = self.alpha
+            a = self.moving_alpha if self.moving and self.moving_alpha is not None else self.alpha
             self._x = a * z + (1.0 - a) * self._x
             self._conf = a * c + (1.0 - a) * self._conf
         self._age = 0
@@ -350,6 +362,8 @@ class KalmanEstimator(Estimator):
         r0: measurement std [m] of a fully reliable view.
         rho_floor: reliability floor ε in ``R0 / max(rho, ε)``.
         accel_std: process acceleration std [m/s²].
+        moving_accel_std: the process acceleration std while ``set_moving(True)`` (None:
+            ``accel_std``): a turning table accelerates its target.
         init_vel_std: initial velocity std [m/s]; the initial position covariance is the
             initialising measurement's ``R_i``.
         gate: χ²₃ threshold on the squared Mahalanobis distance (None disables gating).
@@ -366,6 +380,7 @@ class KalmanEstimator(Estimator):
         r0: float = 0.03,
         rho_floor: float = 0.05,
         accel_std: float = 0.05,
+        moving_accel_std: float | None = None,
         init_vel_std: float = 0.05,
         gate: float | None = CHI2_3DOF_99,
         coast_limit: int = 3,
@@ -376,6 +391,8 @@ class KalmanEstimator(Estimator):
         self.r0 = _v.real("r0", r0, lo=1e-9)
         self.rho_floor = _v.real("rho_floor", rho_floor, lo=1e-9, hi=1.0)
         self.accel_std = _v.real("accel_std", accel_std, lo=0.0)
+        self.moving_accel_std = None if moving_accel_std is None else _v.real(
+            "moving_accel_std", moving_accel_std, lo=0.0)
         self.init_vel_std = _v.real("init_vel_std", init_vel_std, lo=0.0)
         self.gate = None if gate is None else _v.real("gate", gate, lo=0.0)
         self.coast_limit = _v.integer("coast_limit", coast_limit, lo=0)
@@ -383,7 +400,7 @@ class KalmanEstimator(Estimator):
         self.confidence_scale = _v.real("confidence_scale", confidence_scale, lo=1e-9)
         self._R0 = np.eye(3) * self.r0**2
         self._H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self._FQ_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._FQ_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         super().__init__(**kw)
 
     def _reset(self) -> None:
@@ -397,12 +414,13 @@ class KalmanEstimator(Estimator):
         self.rejected = 0  # total gate rejections this episode (diagnostics)
 
     def _FQ(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        key = round(dt, 9)
+        accel = self.moving_accel_std if self.moving and self.moving_accel_std is not None else self.accel_std
+        key = (round(dt, 9), accel)
         fq = self._FQ_cache.get(key)
         if fq is None:
             F = np.eye(6)
             F[:3, 3:] = np.eye(3) * dt
-            q = self.accel_std**2
+            q = accel**2
             I3 = np.eye(3)
             Q = np.block([[I3 * dt**3 / 3.0, I3 * dt**2 / 2.0], [I3 * dt**2 / 2.0, I3 * dt]]) * q
             fq = (F, Q)
@@ -504,6 +522,8 @@ class ThmEstimator(Estimator):
     Args:
         views: view names in order (observations of other views raise).
         capacity, hold, inertia, max_age, velocity_gain: see :class:`~perception.memory.TargetRecovery`.
+        moving_inertia: the recovery's inertia while ``set_moving(True)`` (None: ``inertia``):
+            a long recursion averages a still target well and trails a moving one.
     """
 
     name = "thm"
@@ -517,10 +537,13 @@ class ThmEstimator(Estimator):
         inertia: float = 3.0,
         max_age: int | None = None,
         velocity_gain: float = 0.0,
+        moving_inertia: float | None = None,
         **kw,
     ) -> None:
         self.recovery = TargetRecovery(views, capacity=capacity, hold=hold, inertia=inertia, max_age=max_age,
                                        velocity_gain=velocity_gain)
+        self.inertia = self.recovery.inertia
+        self.moving_inertia = None if moving_inertia is None else _v.real("moving_inertia", moving_inertia, lo=0.0)
         self.last = None
         super().__init__(**kw)
 
@@ -530,6 +553,8 @@ class ThmEstimator(Estimator):
         self._since_current = 0
 
     def _update(self, obs, dt):
+        moving = self.moving and self.moving_inertia is not None
+        self.recovery.inertia = self.moving_inertia if moving else self.inertia
         out = self.recovery.update([o for o in obs if o is not None], self._step)
         self.last = out
         rec = out.recovery

@@ -202,3 +202,20 @@ def test_target_motion_calls_a_jittered_still_target_still_and_fits_a_moving_one
     ahead = moving.predict(_pose(1.5, 0.0), 0.5)
     np.testing.assert_allclose(ahead[:2, 3], [1.5, 0.06], atol=0.011)
     assert still.predict(_pose(1.5, 0.0), 0.5)[1, 3] == 0.0
+
+
+def test_a_far_views_shrinking_range_error_is_not_motion():
+    """Walking in, a far view's range error shrinks (here 18 cm over 3 s along the heading):
+    with the heading given, only motion across it counts."""
+    from devigrasp.policies.classical.motion import TargetMotion
+
+    rng = np.random.default_rng(5)
+    across, along = TargetMotion(), TargetMotion()
+    for k in range(40):
+        t = 0.16 * k
+        bias = 0.18 * max(0.0, 1.0 - t / 3.0)
+        e = rng.normal(0.0, 0.02, 2)
+        across.update(t, _pose(1.5 + e[0], 0.1 * t + e[1]), heading=(1.0, 0.0))
+        along.update(t, _pose(1.5 + bias + e[0], e[1]), heading=(1.0, 0.0))
+        assert not along.moving, k
+    assert across.moving

@@ -133,3 +133,29 @@ def test_evaluation_meets_targets():
         assert rows[(name, "hard")]["valid_frac"] >= 0.99
     for r in res["rows"]:
         assert np.isfinite(r["rmse_m"]) and 0 <= r["valid_frac"] <= 1
+
+
+@pytest.mark.parametrize("name, still, moving", [
+    ("ema", {"alpha": 0.3}, {"moving_alpha": 0.6}),
+    ("kalman", {"accel_std": 0.002}, {"moving_accel_std": 0.3}),
+    ("thm", {"inertia": 30.0}, {"moving_inertia": 3.0}),
+])
+def test_told_the_target_moves_an_estimator_with_moving_settings_trails_it_less(name, still, moving):
+    """A target at 0.1 m/s (6.25 Hz steps) seen without noise: the estimator with its
+    moving-target settings, once told (``set_moving``), trails it less than without; not told,
+    it is the same estimator."""
+    def lag(told: bool, **options) -> float:
+        est = make_estimator(name, **options)
+        for k in range(60):
+            est.set_moving(told)
+            p = np.array([1.5, 0.016 * k, 0.7])
+            r = est.update([obs(p), obs(p, "wrist")], 0.16 * k)
+        return float(np.linalg.norm(r.position - p))
+
+    plain, agile = lag(True, **still), lag(True, **still, **moving)
+    assert agile < 0.5 * plain, (plain, agile)
+    assert lag(False, **still, **moving) == pytest.approx(lag(False, **still), abs=1e-12)
+    est = make_estimator(name, **still, **moving)
+    est.set_moving(True)
+    est.reset()
+    assert est.moving is False

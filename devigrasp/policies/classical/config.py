@@ -17,9 +17,9 @@ JAWS_SHUT = 0.02
 """[rad] ``|jointGripper|`` below this: the jaws are shut on nothing (CLOSE, and a drop in the lift)."""
 
 ESTIMATOR_OPTIONS = {
-    "ema": {"alpha": 0.3},
-    "kalman": {"r0": 0.045, "accel_std": 0.002},
-    "thm": {"inertia": 30.0, "velocity_gain": 0.05},
+    "ema": {"alpha": 0.3, "moving_alpha": 0.6},
+    "kalman": {"r0": 0.045, "accel_std": 0.002, "moving_accel_std": 0.3},
+    "thm": {"inertia": 30.0, "velocity_gain": 0.05, "moving_inertia": 3.0},
 }
 """Estimator settings for a static table-top target. EMA keeps the paper's VBC+EMA α = 0.3.
 The pose fits are millimetre-exact before the jitter, so what is left to average is the
@@ -28,7 +28,10 @@ small; THM's recovery inertia 30 (``perception`` defaults to 3) averages the per
 hypothesis over ~30 measurements; so long a recursion lags 0.2 m behind a table moving at
 7.5 cm/s, and its point carries a velocity (``velocity_gain`` 0.05: on synthetic 4 cm jitter
 the lag falls to 12 mm at 7.5 cm/s and 20 mm at 15 cm/s, a still target's error rises from
-6.7 to 8.6 mm)."""
+6.7 to 8.6 mm). On a target the policy sees moving (``TargetMotion``) each estimator turns
+agile: THM's inertia the paper's 3 (on a dq1 episode at level none the 30-inertia estimate
+trailed the target by 0.16-0.33 m, at 3 by 20-30 mm), Kalman's acceleration noise 0.3 m/s²
+(a turning table accelerates), EMA's α 0.6."""
 
 
 class Phase(str, enum.Enum):

@@ -1,4 +1,4 @@
-"""How the target moves: a straight-line fit to the recent object estimates, and where it will be.
+"""How the target moves: a straight-line fit to the recent object positions, and where it will be.
 
 A table-top target either stands still or rides a moving table (DQ-Bench ``dq1``/``dq2``). The
 policy leads a moving one: it walks toward where the target will be when the base gets there
@@ -20,9 +20,10 @@ class TargetMotion:
     """``update(t, T_world_object)`` each step; ``velocity`` [m/s] and ``yaw_rate`` [rad/s]
     when ``moving``; ``predict(T, dt)`` the pose ``dt`` seconds on."""
 
-    def __init__(self, window: int = 10, min_speed: float = 0.03, min_samples: int = 8):
+    def __init__(self, window: int = 16, min_speed: float = 0.03, min_samples: int = 12):
         self.window = window
-        """steps of history the fit uses (1.6 s at 6.25 Hz)"""
+        """steps of history the fit uses (2.6 s at 6.25 Hz): long enough that a jittered
+        measurement's line has a standard error of ~1 cm/s"""
         self.min_speed = min_speed
         """[m/s] slower than this is still (a jittered estimate's drift stays below it)"""
         self.min_samples = min_samples
@@ -35,8 +36,15 @@ class TargetMotion:
         self.velocity = np.zeros(3)
         self.yaw_rate = 0.0
         self.moving = False
+        self.moving_seen = False
+        self._heading = None
 
-    def update(self, t: float, T_world_object: np.ndarray) -> None:
+    def update(self, t: float, T_world_object: np.ndarray, heading=None) -> None:
+        """heading: the viewer's forward direction in the world (2,), optional: then only the
+        motion across it counts as evidence (a far view's range error shrinks as the robot
+        walks in, which looks like the target coming toward it)."""
+        self._heading = None if heading is None else np.asarray(heading[:2], float) / max(
+            1e-9, float(np.linalg.norm(heading[:2])))
         self._t.append(float(t))
         self._xy.append(np.asarray(T_world_object[:2, 3], float).copy())
         yaw = yaw_of(T_world_object)
@@ -48,9 +56,8 @@ class TargetMotion:
 
     def _fit(self) -> None:
         n = len(self._t)
-        self.moving = False
         if n < self.min_samples:
-            self.velocity, self.yaw_rate = np.zeros(3), 0.0
+            self.velocity, self.yaw_rate, self.moving = np.zeros(3), 0.0, False
             return
         t = np.asarray(self._t) - self._t[-1]
         A = np.stack([t, np.ones(n)], axis=1)
@@ -62,8 +69,17 @@ class TargetMotion:
         sigma = float(np.sqrt(np.sum(resid ** 2) / max(1, 2 * (n - 2))))
         v_err = sigma / max(1e-9, float(np.sqrt(np.sum((t - t.mean()) ** 2))))
         speed = float(np.linalg.norm(v))
-        # 4 standard errors: a still target passes for moving on 1 step in 3000
-        self.moving = speed > self.min_speed and speed > 4.0 * v_err
+        if self.moving_seen:
+            # once clearly moving, a table keeps moving: only slowing to a crawl ends it (the
+            # base turning after it brings the motion round onto the heading)
+            moving = speed > 0.5 * self.min_speed
+        else:
+            across = speed
+            if self._heading is not None:
+                across = abs(float(v[0] * -self._heading[1] + v[1] * self._heading[0]))
+            # 4 standard errors: a still target passes for moving on 1 step in 3000
+            moving = across > self.min_speed and across > 4.0 * v_err
+        self.moving = self.moving_seen = moving
         self.velocity = np.array([v[0], v[1], 0.0]) if self.moving else np.zeros(3)
         w = np.linalg.lstsq(A, np.asarray(self._yaw), rcond=None)[0][0]
         self.yaw_rate = float(w) if self.moving else 0.0

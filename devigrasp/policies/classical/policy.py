@@ -174,6 +174,7 @@ class ClassicalGraspPolicy:
             self.table.update(obs, fwd, self.object_world)
         if self.estimator is None:
             return obs.object_pose_world.copy()
+        self.estimator.set_moving(self.motion.moving)
         return self.target.estimate(obs, self.phase, self.log)
 
     # -- acting ----------------------------------------------------------------------------
@@ -459,7 +460,14 @@ class ClassicalGraspPolicy:
             self.log.append(f"{obs.step}: target re-acquired, resume {self.phase.value}")
         if T_obj is not None and not holding_phase:
             self._estimate_now = T_obj
-            self.motion.update(obs.time, T_obj)
+            # the motion fit reads the views' own measurements, not the estimate: an estimate
+            # converging on a still target drifts for seconds, the measurements do not
+            if self.estimator is None:
+                self.motion.update(obs.time, T_obj)
+            elif self.target.measured is not None:
+                T_meas = T_obj.copy()
+                T_meas[:3, 3] = self.target.measured
+                self.motion.update(obs.time, T_meas, heading=obs.arm_base_world[:3, 0])
             self.object_world = self.motion.predict(T_obj, self._lead(obs, T_obj))
             if self.estimator is not None:
                 self.pose_estimate = T_obj

@@ -37,6 +37,8 @@ class TargetTracker:
         self.model = model
         self.symmetry = model.symmetry
         self.last_estimate = None
+        self.measured = None
+        """this step's views' mean measured position (3,), None without a valid one"""
         self._scatter: list = []
         self._n_measured = 0
         self._support: list = []
@@ -62,6 +64,8 @@ class TargetTracker:
                 measurements.append(None)
                 continue
             measurements.append(estimate_pose(frame, self.model, support, prior))
+        valid = [m.position for m in measurements if m is not None and m.valid]
+        self.measured = np.mean(valid, axis=0) if valid else None
         est = self.estimator.update(measurements, obs.time)
         self.last_estimate = est
         if not est.valid or est.position is None:
