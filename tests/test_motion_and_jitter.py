@@ -219,3 +219,18 @@ def test_a_far_views_shrinking_range_error_is_not_motion():
         along.update(t, _pose(1.5 + bias + e[0], e[1]), heading=(1.0, 0.0))
         assert not along.moving, k
     assert across.moving
+
+
+def test_the_gymnasium_env_takes_a_motion():
+    from devigrasp.task.env import DeViGraspEnv
+
+    env = DeViGraspEnv(level="none", objects="box_cube_050", n_grasps=8, motion="dq2")
+    try:
+        env.reset(seed=1)
+        start = env.task.world.table_pose()
+        for _ in range(3):
+            env.step(np.zeros(9, dtype=np.float32))
+        moved = math.hypot(env.task.world.table_pose()[0] - start[0], env.task.world.table_pose()[1] - start[1])
+        assert moved > 0.15 * 3 * 0.16 * 0.9  # dq2: at least 0.15 m/s for three 0.16 s steps
+    finally:
+        env.close()

@@ -32,7 +32,7 @@ Make it with ``import devigrasp`` then ``gymnasium.make("devigrasp/DeViGrasp-v0"
 package registers the id without importing this module), or with
 ``gymnasium.make("devigrasp.env:devigrasp/DeViGrasp-v0", ...)``. Options: ``terrain``, ``level``,
 ``objects`` ("seen" | "unseen" | a library name | a path), ``n_grasps`` (N, default 64),
-``max_steps``. ``reset(seed=..., options={"object": name})`` picks another object; otherwise
+``max_steps``, ``motion`` (``static``, ``dq1``, ``dq2``: the table moves, DQ-Bench). ``reset(seed=..., options={"object": name})`` picks another object; otherwise
 the episode's object is drawn from the split with the env's seeded generator.
 """
 
@@ -76,7 +76,7 @@ class DeViGraspEnv(gym.Env):
 
     def __init__(self, terrain: str = "flat", level: str = "difficult", objects: str = "seen",
                  n_grasps: int = 64, max_steps: int = 150, render_mode: str | None = None,
-                 arm: str = "qp"):
+                 arm: str = "qp", motion: str = "static"):
         from ..sim.objects import object_library, resolve_object
 
         if objects in ("seen", "unseen"):
@@ -87,7 +87,7 @@ class DeViGraspEnv(gym.Env):
         self.n_grasps = int(n_grasps)
         self.render_mode = render_mode
         self.task = GraspTask(TaskConfig(terrain=terrain, level=level, object=self._objects[0],
-                                         max_steps=max_steps, arm=arm))
+                                         max_steps=max_steps, arm=arm, motion=motion))
         h, w = self.task.config.camera_height, self.task.config.camera_width
         n_prop = 2 * N_JOINTS + 6
         f32 = np.float32
