@@ -106,3 +106,23 @@ def test_distance_to_object_measures_to_its_surface_not_its_centre(flat_world):
     pos, _ = flat_world.object_pose()
     assert flat_world.distance_to_object(np.array(pos) + [0.0, 0.0, flat_world.object.spec.size[2] + 0.03]) \
         == pytest.approx(0.03, abs=0.004)
+
+
+def test_lean_contact_drops_rolling_friction_and_a_default_reset_restores_it():
+    from dataclasses import replace
+
+    from devigrasp.sim.objects import FRICTION
+
+    def torsion(world, body, link):
+        info = pb.getDynamicsInfo(body, link, physicsClientId=world.client)
+        return info[7], info[6]  # spinning, rolling
+
+    with World(WorldConfig(terrain="flat", object="ball_050", lean_contact=True)) as world:
+        world.reset(0)
+        jaw = world.link_index("gripperStator")
+        assert torsion(world, world.object.body_id, -1) == (FRICTION["spinningFriction"], 0.0)
+        assert torsion(world, world.robot_id, jaw) == (0.002, 0.0)
+        world.config = replace(world.config, lean_contact=False)
+        world.reset(1)  # not stepped: the same robot body, its jaws set back
+        assert torsion(world, world.object.body_id, -1) == (FRICTION["spinningFriction"], FRICTION["rollingFriction"])
+        assert torsion(world, world.robot_id, jaw) == (0.002, 0.0005)

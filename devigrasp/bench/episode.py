@@ -21,11 +21,11 @@ _TASKS: dict[tuple, GraspTask] = {}
 
 
 def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_views: bool = True,
-             motion: str = "static") -> GraspTask:
+             motion: str = "static", lean_contact: bool = False) -> GraspTask:
     """A cached task for this process (one world per terrain and table motion), reconfigured
     for the episode: every setting a caller may change is set on each call (a teacher's DAgger
     rollout turns the views off; a bench episode after it in the same process must see them
-    again)."""
+    again). ``lean_contact``: ``WorldConfig.lean_contact``, taken at the next reset."""
     key = (terrain, motion)
     task = _TASKS.get(key)
     if task is None:
@@ -35,6 +35,7 @@ def get_task(terrain: str, level: str, obj: str, max_steps: int = 150, render_vi
     from dataclasses import replace
 
     task.config = replace(task.config, level=level, object=obj, max_steps=max_steps, render_views=render_views)
+    task.world.config = replace(task.world.config, lean_contact=lean_contact)
     return task
 
 
@@ -153,12 +154,12 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
                           **pose.result(), phase_steps=phases or None, one_shot=shot.one_shot(success))
 
 
-def run_episode(spec):
+def run_episode(spec, lean_contact: bool = False):
     """The bench's episode function: ``EpisodeSpec`` → ``EpisodeResult``."""
     from .spec import EpisodeResult
 
     task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps,
-                    motion=getattr(spec, "motion", "static"))
+                    motion=getattr(spec, "motion", "static"), lean_contact=lean_contact)
     policy = make_policy(spec.policy, spec.checkpoint)
     recorder = VideoRecorder(spec.video_path) if spec.video_path else None
     try:
@@ -172,6 +173,12 @@ def run_episode(spec):
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,
         extra={"log": out.log[-20:]}, **out.pose, phase_steps=out.phase_steps, one_shot=out.one_shot,
     )
+
+
+def run_episode_lean_contact(spec):
+    """``run_episode`` in a world with ``WorldConfig.lean_contact`` (``--episode-fn
+    devigrasp.bench.episode:run_episode_lean_contact``), for a paired benchmark against it."""
+    return run_episode(spec, lean_contact=True)
 
 
 class VideoRecorder:

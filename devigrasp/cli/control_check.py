@@ -81,6 +81,8 @@ class Scenario:
     steer: bool = False
     """a driver steers the yaw-rate command back to the line y = 0 (terrain crossings: the
     start yaw is ±0.1 rad and the landings are 3 m wide)"""
+    lean_contact: bool = False
+    """the World's ``lean_contact`` physics (``sim.WorldConfig``)"""
 
 
 def _reach_sequence(t0=0.0, period=5.0):
@@ -134,7 +136,7 @@ def _world(sc: Scenario):
     from ..sim import World, WorldConfig
 
     return World(WorldConfig(terrain=sc.terrain, table_distance=80.0, table_landing_clearance=60.0,
-                             object="box_cube_050", start_lateral=0.1, start_yaw=0.1))
+                             object="box_cube_050", start_lateral=0.1, start_yaw=0.1, lean_contact=sc.lean_contact))
 
 
 def _attach_payload(world, mass: float) -> int:
@@ -309,11 +311,12 @@ def _plot(sc: Scenario, runs: list[dict], plots_dir: Path) -> None:
 
 
 def run_control_check(scenarios=None, seeds: int = 10, json_path=None, plots_dir=None, quick: bool = False,
-                      progress: bool = False) -> list[dict]:
+                      progress: bool = False, lean_contact: bool = False) -> list[dict]:
     """Run the scenarios (default: all) and return one row per scenario.
 
     ``seeds`` sets the trials of the terrain crossings; ``quick`` shortens every scenario to
-    5 s and the crossings to 2 seeds (a smoke run, not the reported figures).
+    5 s and the crossings to 2 seeds (a smoke run, not the reported figures); ``lean_contact``
+    runs them on the World's ``lean_contact`` physics.
     """
     names = list(SCENARIOS) if scenarios is None else list(scenarios)
     unknown = sorted(set(names) - set(SCENARIOS))
@@ -322,6 +325,10 @@ def run_control_check(scenarios=None, seeds: int = 10, json_path=None, plots_dir
     rows = []
     for name in names:
         sc = SCENARIOS[name]
+        if lean_contact:
+            from dataclasses import replace
+
+            sc = replace(sc, lean_contact=True)
         if quick:
             from dataclasses import replace
 
@@ -359,9 +366,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated subset of: {', '.join(SCENARIOS)}")
     parser.add_argument("--seeds", type=int, default=10, help="seeds per terrain crossing (default 10)")
     parser.add_argument("--quick", action="store_true", help="short smoke run (5 s, 2 seeds)")
+    parser.add_argument("--lean-contact", action="store_true",
+                        help="on the World's lean_contact physics (no rolling friction, 5 mm contact margin)")
 
 
 def main(args: argparse.Namespace) -> int:
-    rows = run_control_check(args.scenarios, args.seeds, args.json, args.plots, args.quick, progress=True)
+    rows = run_control_check(args.scenarios, args.seeds, args.json, args.plots, args.quick, progress=True,
+                             lean_contact=args.lean_contact)
     print(format_table(rows))
     return 0

@@ -84,6 +84,8 @@ class LabConfig:
     """Candidate score weights of quality, top-down, clearance and nearness (``profiles.PLAN_WEIGHTS``)."""
     jaw_spinning_friction: float | None = None
     """Override the jaws' spinning friction (World: 0.002) for a physics study; None keeps it."""
+    lean_contact: bool = False
+    """The World's ``lean_contact`` physics (``sim.WorldConfig``)."""
 
 
 @dataclass
@@ -134,7 +136,7 @@ class GraspLab:
         if profile_fn is None:
             profile_fn = GP.baseline_for if self.cfg.profile == "baseline" else GP.profile_for
         self.profile_fn = profile_fn
-        self.world = World(WorldConfig())
+        self.world = World(WorldConfig(lean_contact=self.cfg.lean_contact))
         self.ik = DLSArmIK(ArmKinematics(self.world.robot.urdf_path), lam=0.05)
         self.q_home = np.array([self.world.robot.arm_home[j] for j in self.world.robot.arm_joints])
         self.weights = self.cfg.score_weights
@@ -410,6 +412,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--pose-noise", type=float, default=0.0)
     ap.add_argument("--jaw-spinning-friction", type=float, default=None,
                     help="physics study: the jaws' spinning friction (the World sets 0.002)")
+    ap.add_argument("--lean-contact", action="store_true",
+                    help="physics study: the World's lean_contact (no rolling friction, 5 mm contact margin)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     if a.all:
@@ -419,7 +423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         names = a.object
     cfg = LabConfig(standoff=a.standoff, pose_noise=a.pose_noise, profile=a.profile, overrides=tuple(a.set),
-                    jaw_spinning_friction=a.jaw_spinning_friction)
+                    jaw_spinning_friction=a.jaw_spinning_friction, lean_contact=a.lean_contact)
 
     def show(r: TrialResult):
         if not a.quiet:

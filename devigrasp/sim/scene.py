@@ -44,6 +44,16 @@ from .motion import MOTIONS, TableMotion, TablePath, check_motion
 from .terrain import Terrain, TerrainConfig, terrain_config
 
 
+CONTACT_BREAKING = 0.02
+"""[m] PyBullet's default contact breaking threshold (a process-wide setting of the engine)."""
+LEAN_CONTACT_BREAKING = 0.005
+"""[m] the threshold of ``WorldConfig.lean_contact``: more than a jaw or foot moves in a 2 ms substep."""
+
+
+JAW_TORSION = {"spinningFriction": 0.002, "rollingFriction": 0.0005}
+"""The jaws' spinning and rolling friction (ROBOT-NOTES, "The Z1 gripper")."""
+
+
 class WorldError(ValueError):
     """The world was configured or reset with invalid values."""
 
@@ -76,6 +86,11 @@ class WorldConfig:
     camera_height: int = 54
     motion: str = "static"
     """Table motion (``sim.motion.MOTIONS``): ``static``, ``dq1`` or ``dq2``."""
+    lean_contact: bool = False
+    """Cheaper contact: no rolling friction on the jaws and the object (two solver rows fewer per
+    contact point; spinning friction stays), and contact points kept within
+    ``LEAN_CONTACT_BREAKING`` instead of PyBullet's 20 mm. Off: a candidate for a paired benchmark
+    (docs/results/contact-cost), not a tested default."""
 
     def __post_init__(self):
         if not isinstance(self.terrain, TerrainConfig):
@@ -180,7 +195,7 @@ class World:
             pb.changeDynamics(robot_id, self._handles.link_index[foot], lateralFriction=0.8, physicsClientId=c)
         for link in ("gripperStator", "gripperMover"):
             pb.changeDynamics(robot_id, self._handles.link_index[link], lateralFriction=1.2,
-                              spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+                              physicsClientId=c, **JAW_TORSION)
         self._stepped = False
         return robot_id
 
@@ -265,6 +280,7 @@ class World:
         oyaw = float(layout_rng.uniform(-math.pi, math.pi))
         self.object = load_object(c, spec, (ox, oy, top_z), oyaw)
         self._object_spec = spec
+        self._apply_contact_settings()
 
         # Robot
         ry = float(layout_rng.uniform(-cfg.start_lateral, cfg.start_lateral))
@@ -291,6 +307,21 @@ class World:
             table_motion=(motion.vy, motion.omega),
         )
         return self.layout
+
+    def _apply_contact_settings(self) -> None:
+        """``lean_contact`` on the jaws and the object; the breaking threshold is set on every
+        reset because PyBullet keeps it per process, not per client."""
+        c = self.client
+        lean = self.config.lean_contact
+        pb.setPhysicsEngineParameter(contactBreakingThreshold=LEAN_CONTACT_BREAKING if lean else CONTACT_BREAKING,
+                                     physicsClientId=c)
+        torsion = {**JAW_TORSION, "rollingFriction": 0.0} if lean else JAW_TORSION
+        for link in ("gripperStator", "gripperMover"):
+            pb.changeDynamics(self.robot_id, self.link_index(link), physicsClientId=c, **torsion)
+        if lean:
+            obj = self.object.body_id
+            for link in range(-1, pb.getNumJoints(obj, physicsClientId=c)):
+                pb.changeDynamics(obj, link, rollingFriction=0.0, physicsClientId=c)
 
     def table_pose(self) -> tuple[float, float, float]:
         """The table's planar pose now: centre x, y [m] and yaw [rad]."""
