@@ -5,7 +5,7 @@ numpy, opencv, filterpy and scipy only: no simulator, no torch. A robot uses it 
 
     from perception import CameraFrame, Degrader, make_estimator
 
-    est = make_estimator("thm")                      # or "raw", "ema", "kalman"
+    est = make_estimator("thm")                      # or "raw", "ema", "kalman" ("tma": perception.tma)
     frames = [CameraFrame(mask, depth, K, T_world_camera, view="forward", time=t), ...]
     estimate = est.update(frames, t)                 # world-frame TargetEstimate
 
@@ -50,6 +50,8 @@ from .estimators import (
 from .frame import MAX_VALID_DEPTH, CameraFrame, backproject, default_intrinsics, look_at, point_visibility
 from .memory import Hypothesis, RecoveryOutput, TargetHoldMemory, TargetRecovery
 from .frameset import FrameRecord, FrameSet
+from . import tma as _tma
+from .estimators import MISSING_BACKENDS as _MISSING_BACKENDS
 from .pose import (
     SYMMETRIES,
     ObjectModel,
@@ -60,6 +62,12 @@ from .pose import (
     estimate_support,
     pose_error,
 )
+
+# the learned fusion runs where onnxruntime does (the ``onnx`` extra)
+if _tma.TMA_AVAILABLE:
+    ESTIMATORS["tma"] = _tma.TmaEstimator
+else:
+    _MISSING_BACKENDS["tma"] = f"onnxruntime ({_tma.INSTALL_HINT})"
 
 __all__ = [
     "SYMMETRIES",

@@ -578,6 +578,11 @@ ESTIMATORS: Mapping[str, Callable[..., Estimator]] = {
 }
 
 
+#: Estimators whose backend is not installed: name -> how to install it (a backend's module
+#: registers itself in ESTIMATORS when it imports, else here).
+MISSING_BACKENDS: dict[str, str] = {}
+
+
 def make_estimator(name: str, **options) -> Estimator:
     """Build the estimator registered as ``name`` with keyword ``options``.
 
@@ -590,6 +595,9 @@ def make_estimator(name: str, **options) -> Estimator:
     try:
         cls = ESTIMATORS[name.lower()]
     except KeyError:
+        if name.lower() in MISSING_BACKENDS:
+            raise InvalidInputError(f"estimator {name!r} needs a backend that is not installed: "
+                                    f"{MISSING_BACKENDS[name.lower()]}") from None
         raise InvalidInputError(
             f"unknown estimator {name!r}; choose one of {sorted(ESTIMATORS)} ('oracle' is provided by the simulator)"
         ) from None
