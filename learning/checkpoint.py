@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-KINDS = ("teacher", "student")
+KINDS = ("teacher", "student", "tma")
 
 
 class CheckpointError(ValueError):
@@ -42,6 +42,10 @@ def build(kind: str, config: dict):
         from .student import StudentConfig, StudentNet
 
         return StudentNet(StudentConfig.from_dict(config))
+    if kind == "tma":
+        from .tma_fusion import TmaFusionConfig, TmaFusionNet
+
+        return TmaFusionNet(TmaFusionConfig.from_dict(config))
     raise CheckpointError(f"unknown model kind {kind!r}; valid: {', '.join(KINDS)}")
 
 

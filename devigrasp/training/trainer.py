@@ -416,7 +416,8 @@ class Trainer:
 # --------------------------------------------------------------------------------------- CLI
 
 def add_arguments(p) -> None:
-    p.add_argument("kind", choices=KINDS, help="which model to train")
+    p.add_argument("kind", choices=(*KINDS, "tma"),
+                   help="which model to train (tma: the pose-measurement fusion, on recorded sequences)")
     p.add_argument("--config", required=True, help="JSON training config (see configs/)")
     p.add_argument("--out", required=True, help="output folder (checkpoint, log.csv, curves.png)")
     p.add_argument("--workers", type=int, default=1, help="rollout processes (1: in this process)")
@@ -433,6 +434,8 @@ def main(args) -> int:
         return 2
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda but torch sees no CUDA device")
+    if args.kind == "tma":
+        return _train_tma(args)
     cfg = load_config(args.config, args.kind)
     if args.workers < 1:
         raise ValueError("--workers must be >= 1")
@@ -444,3 +447,23 @@ def main(args) -> int:
     print(f"wrote {path} (+ {Path(path).with_suffix('.json').name}), {Path(args.out) / 'log.csv'}, "
           f"{Path(args.out) / 'curves.png'}")
     return 0
+
+
+def _train_tma(args) -> int:
+    """``devigrasp train tma``: supervised, on recorded measurement sequences (``learning.tma_train``)."""
+    from learning.tma_train import TmaTrainConfig, train
+
+    cfg = TmaTrainConfig.load(args.config)
+    command = f"devigrasp train tma --config {args.config} --out {args.out}" + (" --resume" if args.resume else "")
+
+    def progress(row):
+        if not args.no_progress:
+            print(f"epoch {row['epoch']}: train {row['train_loss']:.3f} val {row['val_loss']:.3f} "
+                  f"pos {row['val_pos_mm']:.1f} mm (estimator {row['val_est_pos_mm']:.1f}, newest "
+                  f"{row['val_newest_pos_mm']:.1f}) yaw {row['val_yaw_deg']:.1f} deg", file=sys.stderr, flush=True)
+
+    path = train(cfg, Path(args.out), resume=args.resume, root=Path(__file__).resolve().parents[2],
+                 command=command, progress=progress)
+    print(f"wrote {path} (+ {path.name}.json), {Path(args.out) / 'tma.pt'}, {Path(args.out) / 'log.csv'}")
+    return 0
+
