@@ -22,6 +22,8 @@ COMMANDS = {
     "report": ("devigrasp.bench.cli:report", "summary, tables and plots of a bench results folder"),
     "train": ("devigrasp.training.trainer", "train the learned teacher (BC/DAgger + PPO) or student (DAgger)"),
     "frames": ("devigrasp.cli.frames", "record degraded camera frames with the true object pose (.npz)"),
+    "record-measurements": ("devigrasp.cli.measurements",
+                            "record per-view pose measurements with the true object pose (.npz), for devigrasp train tma"),
 }
 
 
