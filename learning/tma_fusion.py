@@ -159,7 +159,8 @@ def tma_loss(position, yaw_cs, log_var, target_position, target_yaw_cs, has_yaw,
 
 def export_onnx(model: TmaFusionNet, path, opset: int = ONNX_OPSET, meta: dict | None = None) -> Path:
     """Write ``path`` (.onnx, batch dimension dynamic) and its ``.onnx.json`` sidecar, what
-    ``perception.tma.TmaEstimator`` reads. Returns the ``.onnx`` path."""
+    ``perception.tma.TmaEstimator`` reads. Returns the ``.onnx`` path. Needs the ``onnx``
+    package (the ``learn`` extra)."""
     import json
 
     from perception.tma import ONNX_FORMAT, feature_names

@@ -64,6 +64,11 @@ def test_shipped_configs_load():
     paths = sorted((Path(__file__).resolve().parents[1] / "configs" / "learning").glob("*.json"))
     assert len(paths) >= 4
     for p in paths:
+        if p.name.startswith("tma_"):  # devigrasp train tma reads its own kind (learning.tma_train)
+            from learning.tma_train import TmaTrainConfig
+
+            TmaTrainConfig.load(p)
+            continue
         cfg = load_config(p, p.name.split("_")[0])
         if cfg.init_checkpoint:  # fine-tunes a shipped checkpoint
             assert resolve_checkpoint(cfg.init_checkpoint).exists() and cfg.ppo.iterations >= 1

@@ -75,6 +75,7 @@ def test_loss_is_the_gaussian_nll_at_hand_values():
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    pytest.importorskip("onnx")  # the exporter writes through it
     pytest.importorskip("onnxruntime")
     net = _net(1)
     path = export_onnx(net, tmp_path_factory.mktemp("onnx") / "tma.onnx")
@@ -178,7 +179,7 @@ def _synthetic(path, episodes=6, steps=25, seed=0):
 
 
 def test_smoke_training_lowers_the_loss_and_resumes(tmp_path):
-    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")  # the run ends with the export
     data = _synthetic(tmp_path / "seq.npz")
     samples = build_samples(MeasurementSequences.load(data), CFG)
     assert samples["features"].shape[1:] == (CFG.slots, CFG.n_features) and len(samples["mask"]) > 100
