@@ -172,6 +172,11 @@ def run_benchmarks(repeats: int = 2000, *, level: str = "difficult", seed: int =
         res["perception.pose_fit_us"] = _median_us(t)
 
     for name in ESTIMATORS:
+        if name == "tma":
+            from .tma import DEFAULT_MODEL
+
+            if not DEFAULT_MODEL.exists():
+                continue  # timed once a model ships in assets/models/tma
         est = make_estimator(name)
         t = []
         for i in range(repeats):
