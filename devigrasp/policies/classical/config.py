@@ -19,17 +19,17 @@ JAWS_SHUT = 0.02
 ESTIMATOR_OPTIONS = {
     "ema": {"alpha": 0.3, "moving_alpha": 0.6},
     "kalman": {"r0": 0.045, "accel_std": 0.002, "moving_accel_std": 0.3},
-    "thm": {"inertia": 30.0, "velocity_gain": 0.05, "moving_inertia": 3.0},
+    "thm": {"inertia": 30.0, "moving_inertia": 3.0},
 }
 """Estimator settings for a static table-top target. EMA keeps the paper's VBC+EMA α = 0.3.
 The pose fits are millimetre-exact before the jitter, so what is left to average is the
 jitter: Kalman's R₀ (0.045 m) is the per-axis jitter of ``difficult``, its acceleration noise
 small; THM's recovery inertia 30 (``perception`` defaults to 3) averages the persistent
 hypothesis over ~30 measurements; so long a recursion lags 0.2 m behind a table moving at
-7.5 cm/s, and its point carries a velocity (``velocity_gain`` 0.05: on synthetic 4 cm jitter
-the lag falls to 12 mm at 7.5 cm/s and 20 mm at 15 cm/s, a still target's error rises from
-6.7 to 8.6 mm). On a target the policy sees moving (``TargetMotion``) each estimator turns
-agile: THM's inertia the paper's 3 (on a dq1 episode at level none the 30-inertia estimate
+7.5 cm/s. A velocity on THM's recovery point (``velocity_gain``) would follow it, but at
+``hard`` the velocity its jitter fakes carries a still target's estimate off while it is held
+(thm at hard, 6 episodes: 3 succeed with a gain of 0.05, 5 without). Instead, on a target
+the policy sees moving (``TargetMotion``) each estimator turns agile: THM's inertia the paper's 3 (on a dq1 episode at level none the 30-inertia estimate
 trailed the target by 0.16-0.33 m, at 3 by 20-30 mm), Kalman's acceleration noise 0.3 m/s²
 (a turning table accelerates), EMA's α 0.6."""
 
