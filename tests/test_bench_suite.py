@@ -3,6 +3,8 @@ them into one resumable folder (fake episodes)."""
 
 from __future__ import annotations
 
+import importlib.util
+
 import json
 from collections import Counter
 from pathlib import Path
@@ -74,7 +76,8 @@ def test_cli_suite_quick_runs_every_cell_into_one_resumable_folder(tmp_path, cap
     assert cli_main(args) == 0
     records = read_records(out)
     cells = Counter((r["policy"], r["level"], r["terrain"], r["objects"], r["motion"]) for r in records)
-    want = set().union(*expected_cells(True).values())
+    # the learned rows run only where torch is installed (the suite leaves them out otherwise)
+    want = set().union(*expected_cells(importlib.util.find_spec("torch") is not None).values())
     assert set(cells) == want and set(cells.values()) == {2}
     assert {r["seed"] for r in records} == {0}
     tex = (out / "tables.tex").read_text()
