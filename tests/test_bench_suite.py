@@ -76,19 +76,20 @@ def test_cli_suite_quick_runs_every_cell_into_one_resumable_folder(tmp_path, cap
     assert cli_main(args) == 0
     records = read_records(out)
     cells = Counter((r["policy"], r["level"], r["terrain"], r["objects"], r["motion"]) for r in records)
-    # the learned rows run only where torch is installed (the suite leaves them out otherwise)
-    want = set().union(*expected_cells(importlib.util.find_spec("torch") is not None).values())
+    # the learned rows and Table 3 run only where torch is installed (the suite leaves them out otherwise)
+    learned = importlib.util.find_spec("torch") is not None
+    want = set().union(*expected_cells(learned).values())
     assert set(cells) == want and set(cells.values()) == {2}
     assert {r["seed"] for r in records} == {0}
     tex = (out / "tables.tex").read_text()
     assert r"\label{tab:levels-flat-seen}" in tex and r"\label{tab:terrains-difficult-seen}" in tex
-    assert r"\label{tab:ablation-difficult-flat-seen}" in tex and r"\label{tab:levels-flat-unseen}" in tex
+    assert (r"\label{tab:ablation-difficult-flat-seen}" in tex) == learned and r"\label{tab:levels-flat-unseen}" in tex
     assert r"\label{tab:motions-flat-seen}" in tex
-    assert len(json.loads((out / "run.json").read_text())["runs"]) == 5
+    assert len(json.loads((out / "run.json").read_text())["runs"]) == (5 if learned else 4)
     assert cli_main(args) == 0                                   # resumes: nothing left to run
     assert len(read_records(out)) == len(records)
     assert cli_main(args[:-1]) == 0
-    assert "suite quick: 0 episodes run, 186 already in" in capsys.readouterr().out
+    assert f"suite quick: 0 episodes run, {2 * len(want)} already in" in capsys.readouterr().out
 
 
 def test_cli_suite_refuses_grid_flags(tmp_path, capsys):
