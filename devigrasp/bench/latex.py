@@ -53,27 +53,31 @@ def _row(cells: Sequence[str]) -> str:
     return " & ".join(cells) + r" \\"
 
 
+def _table(env: str, colsep: str, spec: str, head: list[str], body: list[str], caption: str,
+           label: str) -> list[str]:
+    """A booktabs table in ``env`` (``table`` or ``table*``): header lines, a rule, the body."""
+    return ([rf"\begin{{{env}}}[t]", r"\centering", r"\footnotesize", rf"\setlength{{\tabcolsep}}{{{colsep}}}",
+             rf"\begin{{tabular}}{{{spec}}}", r"\toprule", *head, r"\midrule", *body, r"\bottomrule",
+             r"\end{tabular}", rf"\caption{{{caption}}}", rf"\label{{{label}}}", rf"\end{{{env}}}"])
+
+
 def _levels(b: Block, episodes: str) -> list[str]:
     n = len(b.groups)
     head = [r"\multirow{2}{*}{\textbf{Model}}"] + [rf"\multicolumn{{4}}{{c}}{{\textbf{{{tex(lvl.capitalize())}}}}}"
                                                    for lvl in b.groups]
     rules = " ".join(rf"\cmidrule(lr){{{2 + 4 * g}-{5 + 4 * g}}}" for g in range(n))
-    lines = [r"\begin{table*}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2pt}",
-             rf"\begin{{tabular}}{{@{{}}l*{{{4 * n}}}{{c}}@{{}}}}", r"\toprule", _row(head), rules,
-             _row([""] + [_HEAD[m] for _ in b.groups for m, _, _ in METRICS]), r"\midrule"]
-    lines += [_row([tex(p)] + cells) for (p,), cells in zip(b.keys, _body(b))]
     where = f"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects"
-    return lines + [r"\bottomrule", r"\end{tabular}",
-                    rf"\caption{{Results under visual degradation, {where}. AES and ASTS in high-level steps, "
-                    r"AS-L1 on normalized actions, SR in percent with its 95\,\% Wilson interval; pooled over "
-                    rf"seeds ({episodes} episodes per cell). Best per column in bold.}}",
-                    rf"\label{{{_label('levels', b.terrain, objects_label(b.objects))}}}", r"\end{table*}"]
+    return _table("table*", "2pt", rf"@{{}}l*{{{4 * n}}}{{c}}@{{}}",
+                  [_row(head), rules, _row([""] + [_HEAD[m] for _ in b.groups for m, _, _ in METRICS])],
+                  [_row([tex(p)] + cells) for (p,), cells in zip(b.keys, _body(b))],
+                  f"Results under visual degradation, {where}. AES and ASTS in high-level steps, "
+                  r"AS-L1 on normalized actions, SR in percent with its 95\,\% Wilson interval; pooled over "
+                  f"seeds ({episodes} episodes per cell). Best per column in bold.",
+                  _label("levels", b.terrain, objects_label(b.objects)))
 
 
 def _terrains(b: Block) -> list[str]:
-    lines = [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2.3pt}",
-             r"\begin{tabular}{@{}llcccc@{}}", r"\toprule",
-             _row([r"\textbf{Model}", r"\textbf{Terrain}"] + [_HEAD[m] for m, _, _ in METRICS]), r"\midrule"]
+    lines: list[str] = []
     body = _body(b)
     policies = list(dict.fromkeys(p for p, _ in b.keys))
     for k, policy in enumerate(policies):
@@ -83,21 +87,19 @@ def _terrains(b: Block) -> list[str]:
         for i, (terrain, cells) in enumerate(rows):
             name = (rf"\multirow{{{len(rows)}}}{{*}}{{{tex(policy)}}}" if len(rows) > 1 else tex(policy)) if i == 0 else ""
             lines.append(_row([name, tex(_TERRAIN_NAMES.get(terrain, terrain))] + cells))
-    return lines + [r"\bottomrule", r"\end{tabular}",
-                    rf"\caption{{Terrains under the {tex(b.level.capitalize())} visual degradation, "
-                    rf"{tex(objects_label(b.objects))} objects. Best per column in bold.}}",
-                    rf"\label{{{_label('terrains', b.level, objects_label(b.objects))}}}", r"\end{table}"]
+    return _table("table", "2.3pt", "@{}llcccc@{}",
+                  [_row([r"\textbf{Model}", r"\textbf{Terrain}"] + [_HEAD[m] for m, _, _ in METRICS])], lines,
+                  f"Terrains under the {tex(b.level.capitalize())} visual degradation, "
+                  f"{tex(objects_label(b.objects))} objects. Best per column in bold.",
+                  _label("terrains", b.level, objects_label(b.objects)))
 
 
 def _ablation(b: Block) -> list[str]:
-    lines = [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{3pt}",
-             r"\begin{tabular}{@{}lcccc@{}}", r"\toprule",
-             _row([r"\textbf{Setting}"] + [_HEAD[m] for m, _, _ in METRICS]), r"\midrule"]
-    lines += [_row([tex(ABLATION_ROWS.get(p, p))] + cells) for (p,), cells in zip(b.keys, _body(b))]
-    return lines + [r"\bottomrule", r"\end{tabular}",
-                    rf"\caption{{Ablation under the {tex(b.level.capitalize())} visual degradation, "
-                    rf"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects. Best per column in bold.}}",
-                    rf"\label{{{_label('ablation', b.level, b.terrain, objects_label(b.objects))}}}", r"\end{table}"]
+    return _table("table", "3pt", "@{}lcccc@{}", [_row([r"\textbf{Setting}"] + [_HEAD[m] for m, _, _ in METRICS])],
+                  [_row([tex(ABLATION_ROWS.get(p, p))] + cells) for (p,), cells in zip(b.keys, _body(b))],
+                  f"Ablation under the {tex(b.level.capitalize())} visual degradation, "
+                  f"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects. Best per column in bold.",
+                  _label("ablation", b.level, b.terrain, objects_label(b.objects)))
 
 
 _MOTION_METRICS = (("SR", 1, max), ("OSSR", 1, max), ("ASTS", 1, min))
@@ -124,19 +126,19 @@ def _motions(rows: Sequence[Mapping[str, Any]]) -> list[str]:
         n = len(levels)
         head = [r"\multirow{2}{*}{\textbf{Model}}", r"\multirow{2}{*}{\textbf{Motion}}"] + [
             rf"\multicolumn{{3}}{{c}}{{\textbf{{{tex(lvl.capitalize())}}}}}" for lvl in levels]
-        lines += [r"\begin{table}[t]", r"\centering", r"\footnotesize", r"\setlength{\tabcolsep}{2.3pt}",
-                  rf"\begin{{tabular}}{{@{{}}ll*{{{3 * n}}}{{c}}@{{}}}}", r"\toprule", _row(head),
-                  " ".join(rf"\cmidrule(lr){{{3 + 3 * g}-{5 + 3 * g}}}" for g in range(n)),
-                  _row(["", ""] + [_MOTION_HEAD[m] for _ in levels for m, _, _ in _MOTION_METRICS]), r"\midrule"]
+        table_body: list[str] = []
         for i, (p, m) in enumerate(keys):
             if i and p != keys[i - 1][0]:
-                lines.append(r"\midrule")
-            lines.append(_row([tex(p) if i == 0 or p != keys[i - 1][0] else "", tex(m)]
-                              + [body[j][i].replace("–", "--") for j in range(len(cols))]))
-        lines += [r"\bottomrule", r"\end{tabular}",
-                  rf"\caption{{Moving tables (DQ-Bench motions), {tex(terrain)} terrain, "
-                  rf"{tex(objects_label(objects))} objects: SR and OSSR in percent. Best per column in bold.}}",
-                  rf"\label{{{_label('motions', terrain, objects_label(objects))}}}", r"\end{table}", ""]
+                table_body.append(r"\midrule")
+            table_body.append(_row([tex(p) if i == 0 or p != keys[i - 1][0] else "", tex(m)]
+                                   + [body[j][i].replace("–", "--") for j in range(len(cols))]))
+        lines += _table("table", "2.3pt", rf"@{{}}ll*{{{3 * n}}}{{c}}@{{}}",
+                        [_row(head), " ".join(rf"\cmidrule(lr){{{3 + 3 * g}-{5 + 3 * g}}}" for g in range(n)),
+                         _row(["", ""] + [_MOTION_HEAD[m] for _ in levels for m, _, _ in _MOTION_METRICS])],
+                        table_body,
+                        f"Moving tables (DQ-Bench motions), {tex(terrain)} terrain, "
+                        f"{tex(objects_label(objects))} objects: SR and OSSR in percent. Best per column in bold.",
+                        _label("motions", terrain, objects_label(objects))) + [""]
     return lines
 
 
