@@ -17,9 +17,8 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
   on it move sideways and may turn. The table is a kinematic body: each control tick it is
   placed at the tick's mid-point pose with its velocity, so friction carries the object
   (a few mm of slip over 24 s of ``dq2``). It does not collide with the robot: a kinematic
-  body cannot be pushed back, and a jaw brushing its top, or a leg or the arm touching its
-  edge, was dragged or shoved with unbounded force (a jaw scraping the top flicked the object
-  off; the arm hit by an edge felled the robot). It still carries and supports the object.
+  body cannot be pushed back, so any contact would drag or shove the robot with unbounded
+  force. It still carries and supports the object.
 
 ``reset`` rebuilds only what changed while nothing has been simulated: the robot is re-posed,
 the terrain rebuilt only for ``rough`` (new heights per seed) or a new config, table and

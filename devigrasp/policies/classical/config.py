@@ -25,13 +25,11 @@ ESTIMATOR_OPTIONS = {
 The pose fits are millimetre-exact before the jitter, so what is left to average is the
 jitter: Kalman's R₀ (0.045 m) is the per-axis jitter of ``difficult``, its acceleration noise
 small; THM's recovery inertia 30 (``perception`` defaults to 3) averages the persistent
-hypothesis over ~30 measurements; so long a recursion lags 0.2 m behind a table moving at
-7.5 cm/s. A velocity on THM's recovery point (``velocity_gain``) would follow it, but at
-``hard`` the velocity its jitter fakes carries a still target's estimate off while it is held
-(thm at hard, 6 episodes: 3 succeed with a gain of 0.05, 5 without). Instead, on a target
-the policy sees moving (``TargetMotion``) each estimator turns agile: THM's inertia the paper's 3 (on a dq1 episode at level none the 30-inertia estimate
-trailed the target by 0.16-0.33 m, at 3 by 20-30 mm), Kalman's acceleration noise 0.3 m/s²
-(a turning table accelerates), EMA's α 0.6."""
+hypothesis over ~30 measurements, which trails a moving table by decimetres. THM takes no
+recovery velocity (``velocity_gain``): at ``hard`` the velocity its jitter fakes carries a
+held estimate of a still target away. On a target the policy sees moving (``TargetMotion``)
+each estimator turns agile instead: THM's inertia the paper's 3, Kalman's acceleration noise
+0.3 m/s² (a turning table accelerates), EMA's α 0.6."""
 
 
 class Phase(str, enum.Enum):
