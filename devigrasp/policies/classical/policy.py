@@ -508,8 +508,17 @@ class ClassicalGraspPolicy:
             # a moving target drifts off the heading as the base turns after it: the arm's
             # lateral reach makes up the rest
             heading_tol = cfg.heading_tolerance * (3.0 if self.motion.moving else 1.0)
-            near = abs(err) < tol or (err < 0 and not self.motion.moving)
-            if near and abs(bearing) < heading_tol:
+            if self.motion.moving:
+                # the led point runs ahead for as long as the base walks after it: the walk
+                # ends on the target itself, at the standoff or nearer
+                q = (T_ab_inv @ T_obj)[:3, 3]
+                err_now = math.hypot(q[0], q[1]) - cfg.standoff
+                if edge is not None:
+                    err_now = min(err_now, edge - cfg.edge_clearance)
+                near, facing = err_now < tol, abs(math.atan2(q[1], q[0])) < heading_tol
+            else:
+                near, facing = abs(err) < tol or err < 0, abs(bearing) < heading_tol
+            if near and facing:
                 self.phase, self._counter = Phase.ALIGN, 0
                 where = f", table face {edge:.2f} m" if edge is not None else ""
                 self.log.append(f"{obs.step}: at standoff ({dist:.2f} m{where}): align")
