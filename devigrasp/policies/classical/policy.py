@@ -75,7 +75,10 @@ def _planar(forward: float, turn: float) -> np.ndarray:
 class ClassicalGraspPolicy:
     """``act(obs) -> normalized 9-D action``; ``reset(obs, grasps, object_size)`` per episode."""
 
-    def __init__(self, estimator: str = "thm", config: ClassicalConfig | None = None, urdf_path=None):
+    def __init__(self, estimator: str = "thm", config: ClassicalConfig | None = None, urdf_path=None,
+                 estimator_options: dict | None = None):
+        """estimator_options: keyword options of the estimator over ``ESTIMATOR_OPTIONS``'
+        (``{"model": PATH}``: the ``tma`` estimator's ONNX model)."""
         if estimator not in CLASSICAL_ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; valid: {', '.join(CLASSICAL_ESTIMATORS)}")
         self.estimator_name = estimator
@@ -84,7 +87,8 @@ class ClassicalGraspPolicy:
         if estimator != "oracle":
             from perception import make_estimator
 
-            self.estimator = make_estimator(estimator, **ESTIMATOR_OPTIONS.get(estimator, {}))
+            self.estimator = make_estimator(estimator, **{**ESTIMATOR_OPTIONS.get(estimator, {}),
+                                                          **(estimator_options or {})})
         from controllers import ArmKinematics, DLSArmIK
 
         if urdf_path is None:
@@ -501,7 +505,13 @@ class ClassicalGraspPolicy:
                     # centimetres to the table (with the standoff tolerance the re-approach
                     # stopped where it stood and re-planned in a loop)
                     tol = cfg.edge_tolerance
-            v = float(np.clip(cfg.k_v * err, -ACTION_SCALE[7], ACTION_SCALE[7]))
+            v = cfg.k_v * err
+            if self.motion.moving and dist > 1e-6:
+                # feed-forward of the target's range rate: a table moving away would otherwise
+                # hold the proportional walk a few centimetres short for the whole episode
+                vel = T_ab_inv[:3, :3] @ self.motion.velocity
+                v += float(vel[0] * p[0] + vel[1] * p[1]) / dist
+            v = float(np.clip(v, -ACTION_SCALE[7], ACTION_SCALE[7]))
             if abs(bearing) > 0.4:
                 v = min(v, 0.05)
             omega = float(np.clip(cfg.k_omega * bearing, -ACTION_SCALE[8], ACTION_SCALE[8]))
@@ -510,12 +520,12 @@ class ClassicalGraspPolicy:
             heading_tol = cfg.heading_tolerance * (3.0 if self.motion.moving else 1.0)
             if self.motion.moving:
                 # the led point runs ahead for as long as the base walks after it: the walk
-                # ends on the target itself, at the standoff or nearer
+                # ends on the target itself at the standoff
                 q = (T_ab_inv @ T_obj)[:3, 3]
                 err_now = math.hypot(q[0], q[1]) - cfg.standoff
                 if edge is not None:
                     err_now = min(err_now, edge - cfg.edge_clearance)
-                near, facing = err_now < tol, abs(math.atan2(q[1], q[0])) < heading_tol
+                near, facing = abs(err_now) < tol, abs(math.atan2(q[1], q[0])) < heading_tol
             else:
                 near, facing = abs(err) < tol or err < 0, abs(bearing) < heading_tol
             if near and facing:
