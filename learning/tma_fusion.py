@@ -1,20 +1,25 @@
-"""TMA fusion network: attention over the last B pose-measurement slots (``perception.tma``).
+"""TMA fusion network: attention over the last B pose-measurement slots and H hypothesis tokens
+(``perception.tma``).
 
-``TmaFusionNet(features (N, B, F), mask (N, B)) -> (position (N, 3), yaw_cs (N, 2), log_var (N, 4))``:
+``TmaFusionNet(features (N, B + H, F), mask (N, B + H)) -> (position (N, 3), yaw_cs (N, 2), log_var (N, 4))``:
 features are normalized by the training data's statistics (buffers, so the exported graph
 carries them), empty slots (mask 0) are zeroed and masked out of every attention, so what they
 hold cannot change the outputs; a learned always-present *null* slot keeps the softmax defined
 when few slots are filled. ``position`` is the object's offset [m] from the anchor in the
-frame of ``perception.tma.SlotBuffer.features``; ``yaw_cs`` the direction (cos, sin) of
-k·(yaw − frame yaw), k = 2π / symmetry period; ``log_var`` the log-variances of x, y, z [m²]
-and of that angle [rad²]. :func:`tma_loss` is their Gaussian / von Mises negative log-likelihood.
+frame of ``perception.tma.SlotBuffer.features``: a reliability-weighted average of the tokens'
+offsets (a learned softmax over the filled tokens and the null slot, which stands for the
+anchor) plus a learned correction (what a moving target did since, a bias no weighting can
+express), so that averaging and taking the newest measurement are exact. ``yaw_cs`` is the
+direction (cos, sin) of k·(yaw − frame yaw), k = 2π / symmetry period; ``log_var`` the
+log-variances of x, y, z [m²] and of that angle [rad²]. :func:`tma_loss` is their Gaussian /
+von Mises negative log-likelihood.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -38,9 +43,18 @@ class TmaFusionConfig:
     heads: int = 4
     layers: int = 2
     ego: bool = True
+    hypotheses: dict = field(default_factory=dict)
+    """``{estimator: options}`` whose estimates are extra tokens, in token order
+    (``perception.tma.Hypotheses``; also given as ``[[name, options], …]``)."""
+    correction: bool = True
+    """Add the learned correction to the weighted average (False: the average alone)."""
 
     def __post_init__(self) -> None:
         self.views = tuple(str(v) for v in self.views)
+        # token order matters: a list of [name, options] pairs (what to_dict writes, since
+        # JSON writers may sort a mapping's keys) or a mapping in order
+        items = self.hypotheses.items() if isinstance(self.hypotheses, dict) else self.hypotheses
+        self.hypotheses = {str(k): dict(v or {}) for k, v in items}
         if self.slots < 1 or self.layers < 0 or self.heads < 1 or self.d_model % self.heads:
             raise ValueError(f"need slots >= 1, layers >= 0, heads >= 1 dividing d_model; got {self}")
 
@@ -48,11 +62,17 @@ class TmaFusionConfig:
     def n_features(self) -> int:
         from perception.tma import feature_names
 
-        return len(feature_names(self.views))
+        return len(feature_names(self.views, list(self.hypotheses)))
+
+    @property
+    def tokens(self) -> int:
+        """Slots plus hypothesis tokens: the network's input length."""
+        return self.slots + len(self.hypotheses)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["views"] = list(self.views)
+        d["hypotheses"] = [[k, v] for k, v in self.hypotheses.items()]
         return d
 
     @classmethod
@@ -114,6 +134,10 @@ class TmaFusionNet(nn.Module):
         self.query = nn.Parameter(torch.randn(1, 1, d) * 0.1)
         self.pool = _MaskedAttention(d, config.heads)
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.GELU(), nn.Linear(d, 9))
+        self.weight = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
+        with torch.no_grad():  # the correction starts at zero: the weighted average alone
+            self.head[-1].weight[0:3].zero_()
+            self.head[-1].bias[0:3].zero_()
 
     def set_statistics(self, feat_mean, feat_std, target_std) -> None:
         """Per-feature mean and std of the filled slots, per-axis std of the targets [m]."""
@@ -122,7 +146,7 @@ class TmaFusionNet(nn.Module):
         self.target_std.copy_(torch.as_tensor(target_std, dtype=torch.float32).clamp_min(1e-4))
 
     def forward(self, features: torch.Tensor, mask: torch.Tensor):
-        B, F = self.config.slots, self.config.n_features
+        B, F = self.config.tokens, self.config.n_features
         if features.dim() != 3 or features.shape[1:] != (B, F) or mask.shape != features.shape[:2]:
             raise ValueError(f"features must be (N, {B}, {F}) and mask (N, {B}); got {tuple(features.shape)} "
                              f"and {tuple(mask.shape)}")
@@ -136,18 +160,33 @@ class TmaFusionNet(nn.Module):
             h = block(h, m)
         pooled = self.pool(self.query.expand(n, 1, -1), h, m)[:, 0]
         out = self.head(pooled)
-        position = out[:, 0:3] * self.target_std
+        # reliability weights over the slots (the null slot stands for the anchor, offset 0)
+        score = self.weight(h)[..., 0]
+        score = torch.where(m > 0.5, score, torch.full_like(score, _MASKED))
+        w = torch.softmax(score, dim=1)
+        slot_pos = torch.where(filled[..., None], features[..., 0:3], torch.zeros_like(features[..., 0:3]))
+        average = (w[:, 1:, None] * slot_pos).sum(dim=1)
+        position = average + out[:, 0:3] * self.target_std if self.config.correction else average
         yaw_cs = out[:, 3:5]
         log_var = out[:, 5:9]
         log_var = torch.cat([log_var[:, :3] + 2 * torch.log(self.target_std), log_var[:, 3:]], dim=1)
         return position, yaw_cs, log_var.clamp(*LOG_VAR_RANGE)
 
 
-def tma_loss(position, yaw_cs, log_var, target_position, target_yaw_cs, has_yaw, yaw_weight: float = 1.0):
+def tma_loss(position, yaw_cs, log_var, target_position, target_yaw_cs, has_yaw, yaw_weight: float = 1.0,
+             scale=None):
     """Mean NLL: Gaussian on the position (per-axis variance), von Mises on the yaw angle
-    (κ = exp(−log_var), counted where ``has_yaw``); returns ``(loss, parts dict)``."""
+    (κ = exp(−log_var), counted where ``has_yaw``); returns ``(loss, parts dict)``.
+
+    scale: per-axis position scale [m] (the targets' ``target_std``): given, the position
+    itself is fitted by the L1 error over it (the median, which a likelihood that down-weights
+    the hard samples does not give) and the variances by the NLL of the detached position."""
     lv = log_var[:, :3]
-    pos_nll = 0.5 * ((position - target_position) ** 2 * torch.exp(-lv) + lv).sum(dim=1)
+    if scale is None:
+        pos_nll = 0.5 * ((position - target_position) ** 2 * torch.exp(-lv) + lv).sum(dim=1)
+    else:
+        err = position - target_position
+        pos_nll = (err.abs() / scale).sum(dim=1) + 0.5 * (err.detach() ** 2 * torch.exp(-lv) + lv).sum(dim=1)
     u = yaw_cs / (yaw_cs.norm(dim=1, keepdim=True) + 1e-6)
     cos_err = (u * target_yaw_cs).sum(dim=1)
     lvy = log_var[:, 3]
@@ -173,8 +212,8 @@ def export_onnx(model: TmaFusionNet, path, opset: int = ONNX_OPSET, meta: dict |
     path.parent.mkdir(parents=True, exist_ok=True)
     cfg = model.config
     model = model.eval()
-    x = torch.zeros(1, cfg.slots, cfg.n_features)
-    m = torch.zeros(1, cfg.slots)
+    x = torch.zeros(1, cfg.tokens, cfg.n_features)
+    m = torch.zeros(1, cfg.tokens)
     m[:, 0] = 1.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -183,8 +222,9 @@ def export_onnx(model: TmaFusionNet, path, opset: int = ONNX_OPSET, meta: dict |
                           dynamic_axes={"features": {0: "n"}, "mask": {0: "n"}, "position": {0: "n"},
                                         "yaw_cs": {0: "n"}, "log_var": {0: "n"}})
     doc = {"format": ONNX_FORMAT, "opset": opset, "slots": cfg.slots, "views": list(cfg.views),
-           "features": feature_names(cfg.views), "ego": cfg.ego, "config": cfg.to_dict(),
-           "inputs": {"features": ["n", cfg.slots, cfg.n_features], "mask": ["n", cfg.slots]},
+           "hypotheses": [[k, v] for k, v in cfg.hypotheses.items()], "features": feature_names(cfg.views, list(cfg.hypotheses)), "ego": cfg.ego,
+           "config": cfg.to_dict(),
+           "inputs": {"features": ["n", cfg.tokens, cfg.n_features], "mask": ["n", cfg.tokens]},
            "outputs": {"position": "offset [m] from the anchor, in the frame", "yaw_cs": "cos, sin of k(yaw - frame yaw)",
                        "log_var": "log variances of x, y, z [m^2] and of k·yaw [rad^2]"},
            "meta": meta or {}}

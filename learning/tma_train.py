@@ -7,9 +7,11 @@ episode (``val_fraction``, seeded). The feature statistics come from the trainin
 
 ``OUT`` gets ``config.json`` (resolved), ``stats.json`` (feature and target statistics, sample
 counts), ``log.csv`` (one row per epoch: losses, validation position error against the
-recording estimator's and the newest measurement's), ``tma.pt`` + ``tma.json`` (the checkpoint,
-``learning.checkpoint``), ``state.pt`` (model, optimizer, epoch, RNG: ``resume``) and, at the
-end, ``tma.onnx`` + ``tma.onnx.json`` (``learning.tma_fusion.export_onnx``).
+recording estimator's and the newest measurement's), ``tma.pt`` + ``tma.json`` (the checkpoint
+of the epoch with the lowest validation median error, ``learning.checkpoint``), ``state.pt`` (model, optimizer, epoch, RNG: ``resume``) and, at the
+end, ``curves.png``, ``eval.md`` + ``eval.json`` (the errors per motion × level and per views
+seen, :func:`condition_table`, on ``eval_data`` or else the validation episodes) and ``tma.onnx`` + ``tma.onnx.json``
+(``learning.tma_fusion.export_onnx``).
 """
 
 from __future__ import annotations
@@ -27,15 +29,20 @@ import torch
 
 from perception.object_model import symmetry_period
 from perception.sequences import MeasurementSequences
-from perception.tma import SlotBuffer, feature_names
+from perception.pose import PoseMeasurement
+from perception.tma import Hypotheses, SlotBuffer, feature_names
 
 from . import checkpoint as ckpt
 from .tma_fusion import TmaFusionConfig, TmaFusionNet, export_onnx, tma_loss
 
-__all__ = ["TmaTrainConfig", "build_samples", "feature_statistics", "train", "LOG_FIELDS"]
+__all__ = ["TmaTrainConfig", "build_samples", "condition_table", "feature_statistics", "plot_curves", "train",
+           "LOG_FIELDS"]
 
 LOG_FIELDS = ("epoch", "time_s", "train_loss", "val_loss", "val_pos_mm", "val_yaw_deg", "val_est_pos_mm",
-              "val_newest_pos_mm", "train_samples", "val_samples")
+              "val_newest_pos_mm", "val_pos_med_mm", "val_est_med_mm", "val_newest_med_mm", "train_samples",
+              "val_samples")
+"""``log.csv`` columns: the validation's horizontal position error [mm] as mean and median, of
+the network, of the recording estimator and of the newest measurement alone."""
 
 
 @dataclass
@@ -55,10 +62,22 @@ class TmaTrainConfig:
     max_minutes: float = 25.0
     """Stop (and export) after this wall time [min], whatever ``epochs`` says."""
     threads: int = 1
+    position_loss: str = "nll"
+    """``"nll"``: the position by its Gaussian likelihood; ``"l1"``: by its L1 error (the
+    median), the variances by the likelihood (``learning.tma_fusion.tma_loss``)."""
+    eval_data: list = field(default_factory=list)
+    """.npz paths or globs of recordings kept out of training: ``eval.md`` is computed on them
+    (all their episodes) instead of on the validation episodes."""
+    max_age: int = 24
+    """Samples whose newest measurement is older than this [steps] are left out: past it the
+    policy no longer acts on the estimate (``ClassicalConfig.occluded_max_age``), and what a
+    target lost for seconds did cannot be learned from its measurements."""
 
     def __post_init__(self) -> None:
         if self.kind != "tma":
             raise ValueError(f"a TMA training config has kind 'tma', got {self.kind!r}")
+        if self.position_loss not in ("nll", "l1"):
+            raise ValueError(f"position_loss must be 'nll' or 'l1', got {self.position_loss!r}")
         if self.epochs < 1 or self.batch_size < 1 or not 0.0 <= self.val_fraction < 1.0:
             raise ValueError("need epochs >= 1, batch_size >= 1 and 0 <= val_fraction < 1")
         TmaFusionConfig.from_dict(self.model)
@@ -76,9 +95,10 @@ class TmaTrainConfig:
     def load(cls, path) -> "TmaTrainConfig":
         return cls.from_dict(json.loads(Path(path).read_text()))
 
-    def data_files(self, root: Path | None = None) -> list[Path]:
+    def data_files(self, root: Path | None = None, patterns=None) -> list[Path]:
         files = []
-        for pattern in self.data:
+        patterns = self.data if patterns is None else patterns
+        for pattern in patterns:
             p = Path(pattern)
             if not p.is_absolute() and root is not None and not glob.glob(str(p)):
                 p = root / p
@@ -86,35 +106,62 @@ class TmaTrainConfig:
             if not found:
                 raise ValueError(f"data {pattern!r} matches no file (record some with devigrasp record-measurements)")
             files += [Path(f) for f in found]
-        if not files:
+        if not files and patterns is self.data:
             raise ValueError("the config names no data (data: [paths or globs of .npz])")
         return files
 
 
-def build_samples(seqs: MeasurementSequences, cfg: TmaFusionConfig, episodes=None) -> dict:
-    """Network inputs and labels of every step with a filled slot, as numpy arrays:
+def _measurement(ep: dict, i: int, v: int, view: str) -> PoseMeasurement | None:
+    """View ``v``'s recorded measurement of step ``i`` (None where it gave none)."""
+    if not ep["meas_valid"][i, v]:
+        return None
+    return PoseMeasurement(position=np.asarray(ep["meas_position"][i, v], float), yaw=float(ep["meas_yaw"][i, v]),
+                           covariance=np.asarray(ep["meas_cov"][i, v], float),
+                           residual=float(ep["meas_residual"][i, v]), coverage=float(ep["meas_coverage"][i, v]),
+                           valid=True, n_pixels=int(ep["meas_pixels"][i, v]), view=view,
+                           time=float(ep["time"][i]), symmetry=ep["symmetry"])
+
+
+RESTING_TOLERANCE = 0.01
+"""[m] an episode's samples end where the object's height leaves its first step's by more:
+lifted in the jaws, tipped or fallen, it is no longer where a pose estimate should put it."""
+
+
+def build_samples(seqs: MeasurementSequences, cfg: TmaFusionConfig, episodes=None, max_age: int | None = None) -> dict:
+    """Network inputs and labels of every step with a filled slot while the object rests as
+    placed (:data:`RESTING_TOLERANCE`) and, with ``max_age``, whose newest measurement is at
+    most that many steps old, as numpy arrays:
     ``features`` (S, B, F), ``mask`` (S, B), ``target_position`` (S, 3) [m, slot frame],
     ``target_yaw_cs`` (S, 2), ``has_yaw`` (S,), and for the metrics ``est_error`` (S,) [m]
-    (the recording estimator's horizontal error, NaN when invalid), ``episode`` (S,)."""
+    (the recording estimator's horizontal error, NaN when invalid), ``episode`` (S,), the
+    episode's ``level`` and ``motion`` and the views that measured the target this step
+    (``seen``: ``"forward+wrist"``, ``"wrist"``, ``"no view"``…) (S,) str."""
     if tuple(seqs.views) != tuple(cfg.views):
         raise ValueError(f"the data's views {seqs.views} differ from the model's {list(cfg.views)}")
     out = {k: [] for k in ("features", "mask", "target_position", "target_yaw_cs", "has_yaw", "est_error",
-                           "episode")}
+                           "episode", "level", "motion", "seen")}
     for e in range(seqs.n_episodes) if episodes is None else episodes:
         ep = seqs.episode(e)
         period = symmetry_period(ep["symmetry"])
-        buf = SlotBuffer(cfg.slots, cfg.views)
+        buf = SlotBuffer(cfg.slots, cfg.views, list(cfg.hypotheses))
+        hyp = Hypotheses(cfg.hypotheses)
+        z0 = float(ep["object_position"][0][2]) if len(ep["step"]) else 0.0
         for i in range(len(ep["step"])):
             step = int(ep["step"][i])
             ego = ep["arm_base_world"][i] if cfg.ego else None
-            for v in range(len(cfg.views)):
-                if ep["meas_valid"][i, v]:
-                    buf.push(step, v, ep["meas_position"][i, v], float(ep["meas_yaw"][i, v]), ep["meas_cov"][i, v],
-                             float(ep["meas_residual"][i, v]), float(ep["meas_coverage"][i, v]),
-                             int(ep["meas_pixels"][i, v]), ego)
+            measured = [_measurement(ep, i, v, cfg.views[v]) for v in range(len(cfg.views))]
+            # the hypotheses run on every step, as at run time, whether or not it is a sample
+            estimates = hyp.update(measured, float(ep["time"][i]), bool(ep["moving"][i])) if hyp.names else []
+            for v, m in enumerate(measured):
+                if m is not None:
+                    buf.push(step, v, m.position, m.yaw, m.covariance, m.residual, m.coverage, m.n_pixels, ego)
             if not len(buf):
                 continue
-            feat, mask, anchor, frame_yaw = buf.features(step, period, bool(ep["moving"][i]), ego)
+            if abs(float(ep["object_position"][i][2]) - z0) > RESTING_TOLERANCE:
+                break  # lifted, tipped or fallen: no longer the resting pose a fusion estimates
+            if max_age is not None and step - buf.newest_step() > max_age:
+                continue
+            feat, mask, anchor, frame_yaw = buf.features(step, period, bool(ep["moving"][i]), ego, estimates)
             c, s = math.cos(frame_yaw), math.sin(frame_yaw)
             d = np.asarray(ep["object_position"][i], float) - anchor
             out["features"].append(feat)
@@ -128,23 +175,30 @@ def build_samples(seqs: MeasurementSequences, cfg: TmaFusionConfig, episodes=Non
             err = np.linalg.norm(est[:2] - ep["object_position"][i][:2]) if ep["est_valid"][i] else np.nan
             out["est_error"].append(err)
             out["episode"].append(e)
-    F = len(SlotBuffer(cfg.slots, cfg.views).features(0, 0.0)[0][0])
-    shapes = {"features": (0, cfg.slots, F), "mask": (0, cfg.slots), "target_position": (0, 3),
+            out["level"].append(ep["level"])
+            out["motion"].append(ep["motion"])
+            seen = [cfg.views[v] for v in range(len(cfg.views)) if ep["meas_valid"][i, v]]
+            out["seen"].append("+".join(seen) or "no view")
+    shapes = {"features": (0, cfg.tokens, cfg.n_features), "mask": (0, cfg.tokens), "target_position": (0, 3),
               "target_yaw_cs": (0, 2)}
-    return {k: (np.asarray(v, dtype=np.float32) if v else np.zeros(shapes.get(k, (0,)), np.float32))
+    labels = ("level", "motion", "seen")
+    return {k: (np.asarray(v, dtype=str) if k in labels else
+                np.asarray(v, dtype=np.float32) if v else np.zeros(shapes.get(k, (0,)), np.float32))
             for k, v in out.items()}
 
 
 def feature_statistics(samples: dict) -> dict:
     """Mean and std of each feature over the filled slots (std 1 where a feature is constant),
-    and the per-axis std of the target offsets [m]."""
+    and the per-axis scale of the target offsets [m] (1.4826 × median absolute deviation)."""
     filled = samples["mask"] > 0.5
     x = samples["features"][filled]
     if not len(x):
         raise ValueError("no filled slot in the training data: nothing to learn from")
     mean, std = x.mean(axis=0), x.std(axis=0)
     std = np.where(std < 1e-3, 1.0, std)
-    tstd = np.maximum(samples["target_position"].std(axis=0), 1e-3)
+    # a robust scale (1.4826 MAD): a few far-off labels must not coarsen the offsets' resolution
+    t = samples["target_position"]
+    tstd = np.maximum(1.4826 * np.median(np.abs(t - np.median(t, axis=0)), axis=0), 1e-3)
     return {"feat_mean": mean.tolist(), "feat_std": std.tolist(), "target_std": tstd.tolist()}
 
 
@@ -153,9 +207,103 @@ def _tensors(samples: dict):
                                                        "has_yaw"))
 
 
+def _predict_errors(model, samples: dict, batch: int = 1024) -> np.ndarray:
+    """Horizontal position error [m] of the network on every sample."""
+    model.eval()
+    feats, mask, tp = (torch.from_numpy(samples[k]) for k in ("features", "mask", "target_position"))
+    out = []
+    with torch.no_grad():
+        for lo in range(0, len(mask), batch):
+            p, _, _ = model(feats[lo:lo + batch], mask[lo:lo + batch])
+            out.append((p[:, :2] - tp[lo:lo + batch, :2]).norm(dim=1))
+    return torch.cat(out).numpy() if out else np.zeros(0)
+
+
+def condition_table(model, samples: dict, estimator: str = "recording") -> list[dict]:
+    """Median and 90th-percentile horizontal error [mm] of the network, of each hypothesis
+    token's estimator (where it had an estimate; without hypotheses, the recording
+    ``estimator``'s) and the median of the newest measurement's, per motion × level and per
+    views seen: where the fusion wins and where it loses."""
+    cfg = model.config
+    net = _predict_errors(model, samples)
+    others = {}
+    if cfg.hypotheses:
+        for j, name in enumerate(cfg.hypotheses):
+            tok = cfg.slots + j
+            err = np.linalg.norm(samples["features"][:, tok, 0:2] - samples["target_position"][:, :2], axis=1)
+            others[name] = np.where(samples["mask"][:, tok] > 0.5, err, np.nan)
+    else:
+        others[estimator] = samples["est_error"]
+    newest = np.linalg.norm(samples["target_position"][:, :2], axis=1)
+    groups = [("all", "all", np.ones(len(net), bool))]
+    for motion in sorted(set(samples["motion"])):
+        for level in sorted(set(samples["level"])):
+            groups.append((motion, level, (samples["motion"] == motion) & (samples["level"] == level)))
+    for seen in sorted(set(samples["seen"])):
+        groups.append(("views", seen, samples["seen"] == seen))
+    rows = []
+    for a, b, sel in groups:
+        if not sel.any():
+            continue
+        row = {"group": a, "value": b, "samples": int(sel.sum()),
+               "tma_med_mm": 1e3 * float(np.median(net[sel])), "tma_p90_mm": 1e3 * float(np.percentile(net[sel], 90))}
+        for name, err in others.items():
+            e = err[sel][np.isfinite(err[sel])]
+            row[f"{name}_med_mm"] = 1e3 * float(np.median(e)) if len(e) else math.nan
+            row[f"{name}_p90_mm"] = 1e3 * float(np.percentile(e, 90)) if len(e) else math.nan
+        row["newest_med_mm"] = 1e3 * float(np.median(newest[sel]))
+        rows.append(row)
+    return rows
+
+
+def write_condition_table(rows: list[dict], path: Path, where: str = "the validation episodes") -> Path:
+    """``rows`` of :func:`condition_table` as a Markdown table."""
+    names = [k[:-7] for k in rows[0] if k.endswith("_med_mm") and k not in ("tma_med_mm", "newest_med_mm")]
+    head = "| motion / views | level | samples | tma median | tma p90 | " + " | ".join(
+        f"{n} median | {n} p90" for n in names) + " | newest median |"
+    lines = [head, "|---|---|--:|" + "--:|" * (3 + 2 * len(names))]
+    for r in rows:
+        cells = [f"{r['tma_med_mm']:.1f}", f"{r['tma_p90_mm']:.1f}"]
+        cells += [f"{r[f'{n}_{q}_mm']:.1f}" for n in names for q in ("med", "p90")] + [f"{r['newest_med_mm']:.1f}"]
+        lines.append(f"| {r['group']} | {r['value']} | {r['samples']} | " + " | ".join(cells) + " |")
+    path.write_text(f"Horizontal position error [mm] on {where}, steps whose newest measurement is at most "
+                    "max_age steps old, the object resting as placed.\n\n" + "\n".join(lines) + "\n")
+    return path
+
+
+def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
+    """Training curve: loss and the validation's median position error against the recording
+    estimator's and the newest measurement's. None without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    with open(log_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    ep = [int(r["epoch"]) for r in rows]
+    col = lambda k: [float(r[k]) if r.get(k) not in (None, "") else math.nan for r in rows]  # noqa: E731
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    a.plot(ep, col("train_loss"), label="train")
+    a.plot(ep, col("val_loss"), label="validation")
+    a.set_xlabel("epoch"), a.set_ylabel("NLL"), a.legend(), a.set_title("loss")
+    b.plot(ep, col("val_pos_med_mm"), label="tma")
+    b.plot(ep, col("val_est_med_mm"), "--", label="recording estimator")
+    b.plot(ep, col("val_newest_med_mm"), ":", label="newest measurement")
+    b.set_xlabel("epoch"), b.set_ylabel("median horizontal error [mm]"), b.legend(), b.set_title("validation")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
 def _evaluate(model, samples: dict, batch: int, yaw_weight: float) -> dict:
     if not len(samples["mask"]):
-        return {"val_loss": math.nan, "val_pos_mm": math.nan, "val_yaw_deg": math.nan}
+        return {"val_loss": math.nan, "val_pos_mm": math.nan, "val_yaw_deg": math.nan, "val_pos_med_mm": math.nan}
     model.eval()
     feats, mask, tp, ty, hy = _tensors(samples)
     losses, pos_err, yaw_err, n = 0.0, [], [], len(mask)
@@ -170,7 +318,9 @@ def _evaluate(model, samples: dict, batch: int, yaw_weight: float) -> dict:
             ang = torch.remainder(ang + math.pi, 2 * math.pi) - math.pi
             yaw_err.append(ang.abs()[hy[sl] > 0.5])
     yaw = torch.cat(yaw_err)
-    return {"val_loss": losses / n, "val_pos_mm": 1e3 * float(torch.cat(pos_err).mean()),
+    pos_err = torch.cat(pos_err)
+    return {"val_loss": losses / n, "val_pos_mm": 1e3 * float(pos_err.mean()),
+            "val_pos_med_mm": 1e3 * float(pos_err.median()),
             "val_yaw_deg": math.degrees(float(yaw.mean())) if len(yaw) else math.nan}
 
 
@@ -206,24 +356,26 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
     files = cfg.data_files(root)
     seqs_list = [MeasurementSequences.load(f) for f in files]
     train_eps, val_eps = _split(seqs_list, cfg.val_fraction, cfg.seed)
-    tr = _concat([build_samples(s, mcfg, e) for s, e in zip(seqs_list, train_eps)])
-    va = _concat([build_samples(s, mcfg, e) for s, e in zip(seqs_list, val_eps)])
+    tr = _concat([build_samples(s, mcfg, e, cfg.max_age) for s, e in zip(seqs_list, train_eps)])
+    va = _concat([build_samples(s, mcfg, e, cfg.max_age) for s, e in zip(seqs_list, val_eps)])
     if not len(tr["mask"]):
         raise ValueError(f"no training sample in {[str(f) for f in files]} (no step with a valid measurement)")
     model = TmaFusionNet(mcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-    start = 0
+    start, best = 0, math.inf
     if resume:
         state = torch.load(state_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         start = int(state["epoch"]) + 1
         torch.set_rng_state(state["rng"])
+        best = float(state.get("best", math.inf))
         stats = json.loads((out / "stats.json").read_text())
     else:
         stats = feature_statistics(tr)
         stats.update({"train_samples": len(tr["mask"]), "val_samples": len(va["mask"]),
-                      "files": [str(f) for f in files], "features": feature_names(mcfg.views)})
+                      "files": [str(f) for f in files],
+                      "features": feature_names(mcfg.views, list(mcfg.hypotheses))})
         model.set_statistics(stats["feat_mean"], stats["feat_std"], stats["target_std"])
         (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
         (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
@@ -232,6 +384,7 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
     est_err = va["est_error"][np.isfinite(va["est_error"])]
     newest = np.linalg.norm(va["target_position"][:, :2], axis=1)  # the anchor is the newest measurement
     feats, mask, tp, ty, hy = _tensors(tr)
+    scale = model.target_std.clone() if cfg.position_loss == "l1" else None
     n = len(mask)
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(cfg.seed + start)
@@ -242,7 +395,7 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
         for lo in range(0, n, cfg.batch_size):
             idx = order[lo:lo + cfg.batch_size]
             p, cs, lv = model(feats[idx], mask[idx])
-            loss, _ = tma_loss(p, cs, lv, tp[idx], ty[idx], hy[idx], cfg.yaw_weight)
+            loss, _ = tma_loss(p, cs, lv, tp[idx], ty[idx], hy[idx], cfg.yaw_weight, scale)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -252,15 +405,32 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
                **_evaluate(model, va, 1024, cfg.yaw_weight),
                "val_est_pos_mm": 1e3 * float(est_err.mean()) if len(est_err) else math.nan,
                "val_newest_pos_mm": 1e3 * float(newest.mean()) if len(newest) else math.nan,
+               "val_est_med_mm": 1e3 * float(np.median(est_err)) if len(est_err) else math.nan,
+               "val_newest_med_mm": 1e3 * float(np.median(newest)) if len(newest) else math.nan,
                "train_samples": n, "val_samples": len(va["mask"])}
         with open(out / "log.csv", "a", newline="") as f:
             csv.DictWriter(f, LOG_FIELDS).writerow(row)
+        # tma.pt keeps the epoch of the lowest validation median error (every epoch without one)
+        score = row["val_pos_med_mm"] if math.isfinite(row["val_pos_med_mm"]) else -math.inf
+        if score <= best:
+            best = score
+            ckpt.save(out / "tma.pt", "tma", model, {"command": command, "epoch": epoch, **{
+                k: row[k] for k in ("train_loss", "val_loss", "val_pos_mm", "val_pos_med_mm", "val_yaw_deg")}})
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                    "rng": torch.get_rng_state()}, state_path)
-        ckpt.save(out / "tma.pt", "tma", model, {"command": command, "epoch": epoch, **{
-            k: row[k] for k in ("train_loss", "val_loss", "val_pos_mm", "val_yaw_deg")}})
+                    "rng": torch.get_rng_state(), "best": best}, state_path)
         if progress is not None:
             progress(row)
         if time.perf_counter() - t0 > 60.0 * cfg.max_minutes:
             break
+    plot_curves(out / "log.csv", out / "curves.png")
+    model, _ = ckpt.load(out / "tma.pt", "tma")  # the best epoch
+    held_out = cfg.data_files(root, cfg.eval_data) if cfg.eval_data else []
+    ev = (_concat([build_samples(MeasurementSequences.load(f), mcfg, None, cfg.max_age) for f in held_out])
+          if held_out else va)
+    if len(ev["mask"]):
+        rows = condition_table(model, ev, seqs_list[0].meta.get("estimator", "recording"))
+        (out / "eval.json").write_text(json.dumps(rows, indent=2) + "\n")
+        where = (f"the held-out recordings {', '.join(str(f) for f in held_out)}" if held_out
+                 else "the validation episodes")
+        write_condition_table(rows, out / "eval.md", where)
     return export_onnx(model, out / "tma.onnx", meta={"command": command, "stats": "stats.json"})

@@ -16,7 +16,10 @@
   ≤ 2 ms per view per step).
 - ``perception.estimator.<name>_us``: ``update`` with the two views' pre-described
   observations, divided by the two views (per view per step; Kalman target <= 50 µs);
-  ``perception.estimator.<name>_step_us`` is the whole two-view step.
+  ``perception.estimator.<name>_step_us`` is the whole two-view step; ``tma`` (with a model
+  in ``assets/models/tma``) is fed the views' points as pose measurements and the forward
+  camera's pose as its ego-motion, and its step includes its thm and kalman hypotheses
+  (budget ≤ 1 ms).
 
 Inputs are the analytic two-camera ball scene of :mod:`perception.synthetic` over a full
 approach (the target's pixel count varies from tens to hundreds), degraded at ``difficult``,
@@ -38,6 +41,7 @@ from .descriptor import describe_view
 from .estimators import ESTIMATORS, make_estimator
 from .frame import backproject
 from .memory import TargetHoldMemory, TargetRecovery
+from .pose import PoseMeasurement
 from .synthetic import BallScene
 
 __all__ = ["run_benchmarks", "main"]
@@ -171,6 +175,12 @@ def run_benchmarks(repeats: int = 2000, *, level: str = "difficult", seed: int =
     if t:
         res["perception.pose_fit_us"] = _median_us(t)
 
+    # the learned fusion takes pose measurements and the arm base's pose: the views' points
+    # as free-yaw measurements of a fit's usual spread, the forward camera's pose as the base
+    pose_steps = [[None if o is None or not o.valid or o.point is None else PoseMeasurement(
+        position=np.asarray(o.point, float), yaw=0.0, covariance=np.diag([1e-4, 1e-4, 1e-4, 1.0]), residual=0.002,
+        coverage=0.8, valid=True, n_pixels=int(o.n_mask), view=o.view, time=o.time, symmetry="free") for o in step]
+        for step in steps]
     for name in ESTIMATORS:
         if name == "tma":
             from .tma import DEFAULT_MODEL
@@ -178,13 +188,16 @@ def run_benchmarks(repeats: int = 2000, *, level: str = "difficult", seed: int =
             if not DEFAULT_MODEL.exists():
                 continue  # timed once a model ships in assets/models/tma
         est = make_estimator(name)
+        tma = name == "tma"
         t = []
         for i in range(repeats):
             k = i % scene.steps
             if k == 0:
                 est.reset()
-            step_obs = steps[k]
+            step_obs = pose_steps[k] if tma else steps[k]
             t0 = pc()
+            if tma:
+                est.set_ego(scene.poses(k)["forward"])
             est.update(step_obs, k * scene.dt)
             t.append(pc() - t0)
         step_us = _median_us(t)

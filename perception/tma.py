@@ -1,9 +1,11 @@
 """Temporal Memory Attention over pose measurements, run by ONNX Runtime (no torch).
 
-A learned fusion of the last ``B`` per-view :class:`~perception.pose.PoseMeasurement` s:
-:class:`SlotBuffer` keeps them (numpy) and turns them into the per-slot features of
-:data:`FEATURES`; a network trained in ``learning.tma_fusion`` and exported to ONNX attends
-over the filled slots and answers the object's position, yaw and their log-variances.
+A learned fusion of the last ``B`` per-view :class:`~perception.pose.PoseMeasurement` s and of
+the estimates of classical estimators run on them (:class:`Hypotheses`: THM's held and
+recovered hypotheses, a Kalman filter's): :class:`SlotBuffer` keeps the measurements (numpy)
+and turns them and the hypotheses into the per-token features of :data:`FEATURES`; a network
+trained in ``learning.tma_fusion`` and exported to ONNX attends over the filled tokens and
+answers the object's position, yaw and their log-variances.
 :class:`TmaEstimator` is that network behind the :class:`~perception.estimators.Estimator`
 interface (``make_estimator("tma", model=PATH)``); it needs ``onnxruntime``
 (``pip install -e ".[onnx]"``) and nothing else beyond numpy. Training builds its inputs with
@@ -28,7 +30,7 @@ from .estimators import Estimator, TargetEstimate
 from .object_model import symmetry_period
 from .pose import PoseMeasurement
 
-__all__ = ["FEATURES", "ONNX_FORMAT", "TMA_AVAILABLE", "INSTALL_HINT", "SlotBuffer", "TmaEstimator",
+__all__ = ["FEATURES", "ONNX_FORMAT", "TMA_AVAILABLE", "INSTALL_HINT", "Hypotheses", "SlotBuffer", "TmaEstimator",
            "feature_names", "read_sidecar"]
 
 INSTALL_HINT = 'pip install -e ".[onnx]"'
@@ -65,9 +67,9 @@ _VAR_FLOOR, _VAR_CEIL = 1e-8, 1e2
 _RESIDUAL_CAP_MM = 100.0
 
 
-def feature_names(views) -> list[str]:
-    """The full feature list of a model over ``views``."""
-    return list(FEATURES) + [f"view_{v}" for v in views]
+def feature_names(views, hypotheses=()) -> list[str]:
+    """The full feature list of a model over ``views`` and ``hypotheses`` (estimator names)."""
+    return list(FEATURES) + [f"view_{v}" for v in views] + [f"hyp_{h}" for h in hypotheses]
 
 
 def _wrap(a: float) -> float:
@@ -79,21 +81,26 @@ def _yaw_of(T: np.ndarray) -> float:
 
 
 class SlotBuffer:
-    """The last ``slots`` valid pose measurements of every view, newest first.
+    """The last ``slots`` valid pose measurements of every view, newest first, and the tokens
+    of the hypotheses (other estimators' estimates) that ride beside them.
 
     Args:
         slots: B, how many measurements the memory keeps (≥ 1).
         views: view names; a measurement's view must be one of them.
+        hypotheses: H names of the estimators whose estimates are extra tokens (``features``'
+            last H rows), in this order.
     """
 
-    def __init__(self, slots: int, views) -> None:
+    def __init__(self, slots: int, views, hypotheses=()) -> None:
         if not isinstance(slots, (int, np.integer)) or slots < 1:
             raise InvalidInputError(f"slots must be an integer >= 1, got {slots!r}")
         views = tuple(str(v) for v in views)
         if not views or len(set(views)) != len(views):
             raise InvalidInputError(f"views must be distinct names, got {views!r}")
+        self.hypotheses = tuple(str(h) for h in hypotheses)
         self.slots, self.views = int(slots), views
-        self.n_features = len(FEATURES) + len(views)
+        self.tokens = self.slots + len(self.hypotheses)
+        self.n_features = len(FEATURES) + len(views) + len(self.hypotheses)
         self.reset()
 
     def reset(self) -> None:
@@ -157,7 +164,7 @@ class SlotBuffer:
     def newest_step(self) -> int | None:
         return int(self._step[0]) if self._n else None
 
-    def features(self, step: int, period: float, moving: bool = False, arm_base_world=None):
+    def features(self, step: int, period: float, moving: bool = False, arm_base_world=None, estimates=None):
         """Inputs of the network at high-level ``step``.
 
         Args:
@@ -165,14 +172,16 @@ class SlotBuffer:
             moving: the caller's ``set_moving``.
             arm_base_world: the arm-base pose now (4×4), for a model with ego-motion; None:
                 world axes and no ego features.
+            estimates: one :class:`~perception.estimators.TargetEstimate` (or None) per
+                hypothesis, this step's.
 
         Returns:
-            ``(features (B, F) float32, mask (B,) float32, anchor (3,) [m], frame_yaw [rad])``;
-            empty slots have mask 0 and zero features.
+            ``(features (B + H, F) float32, mask (B + H,) float32, anchor (3,) [m], frame_yaw [rad])``;
+            empty slots, and hypotheses without a valid estimate, have mask 0 and zero features.
         """
         B, n = self.slots, self._n
-        feat = np.zeros((B, self.n_features), dtype=np.float32)
-        mask = np.zeros(B, dtype=np.float32)
+        feat = np.zeros((self.tokens, self.n_features), dtype=np.float32)
+        mask = np.zeros(self.tokens, dtype=np.float32)
         if n == 0:
             return feat, mask, np.zeros(3), 0.0
         ego = arm_base_world is not None
@@ -208,7 +217,60 @@ class SlotBuffer:
         f[:, 20] = float(period > 0)
         f[np.arange(n), len(FEATURES) + self._view[:n]] = 1.0
         mask[:n] = 1.0
+        estimates = list(estimates or [])
+        if len(estimates) != len(self.hypotheses):
+            raise InvalidInputError(f"need one estimate per hypothesis {list(self.hypotheses)}, got {len(estimates)}")
+        for j, est in enumerate(estimates):
+            if est is None or not est.valid or est.position is None:
+                continue
+            r = B + j
+            p = np.asarray(est.position, float)
+            feat[r, 0:3] = (p - anchor) @ Rt.T
+            if ego:
+                feat[r, 3:6] = (p - origin) @ Rt.T
+            if period > 0 and est.yaw is not None:
+                a = 2 * math.pi / period * (est.yaw - frame_yaw)
+                feat[r, 6], feat[r, 7] = math.cos(a), math.sin(a)
+                if math.isfinite(est.yaw_std):
+                    feat[r, 11] = math.log(min(max(est.yaw_std ** 2, _VAR_FLOOR), _VAR_CEIL))
+            feat[r, 13] = float(np.clip(est.confidence, 0.0, 1.0))  # the coverage column: its confidence
+            feat[r, 15] = est.age
+            feat[r, 19] = float(bool(moving))
+            feat[r, 20] = float(period > 0)
+            feat[r, len(FEATURES) + len(self.views) + j] = 1.0
+            mask[r] = 1.0
         return feat, mask, anchor, frame_yaw
+
+
+class Hypotheses:
+    """Estimators run beside the memory on the same measurements; their estimates are the
+    network's hypothesis tokens (the paper's held and recovered target hypotheses: THM's).
+
+    Args:
+        spec: ``{estimator name: its keyword options}`` (``make_estimator``) in token order, or
+            ``[[name, options], …]`` (what a model's sidecar holds: JSON keeps a list's order).
+    """
+
+    def __init__(self, spec=None) -> None:
+        from .estimators import make_estimator
+
+        spec = dict(spec.items() if isinstance(spec, dict) else (spec or []))
+        if "tma" in spec:
+            raise InvalidInputError("a TMA model cannot take itself as a hypothesis")
+        self.names = tuple(spec)
+        self.estimators = [make_estimator(name, **dict(opts or {})) for name, opts in spec.items()]
+
+    def reset(self) -> None:
+        for e in self.estimators:
+            e.reset()
+
+    def update(self, observations, time: float, moving: bool) -> list:
+        """Each estimator's :class:`~perception.estimators.TargetEstimate` of this step."""
+        out = []
+        for e in self.estimators:
+            e.set_moving(moving)
+            out.append(e.update(observations, time))
+        return out
 
 
 def to_world(offset, yaw_cs, anchor, frame_yaw: float, period: float) -> tuple[np.ndarray, float]:
@@ -240,9 +302,10 @@ def read_sidecar(model) -> tuple[Path, dict]:
     for key in ("slots", "views", "features", "ego"):
         if key not in doc:
             raise InvalidInputError(f"{side} lacks {key!r}")
-    if list(doc["features"]) != feature_names(doc["views"]):
+    hyp = [h[0] for h in doc.get("hypotheses", [])]
+    if list(doc["features"]) != feature_names(doc["views"], hyp):
         raise InvalidInputError(f"{side} lists features {doc['features']}; this runtime computes "
-                                f"{feature_names(doc['views'])}")
+                                f"{feature_names(doc['views'], hyp)}")
     return path, doc
 
 
@@ -284,7 +347,8 @@ class TmaEstimator(Estimator):
         names = [i.name for i in self.session.get_inputs()]
         if names != ["features", "mask"]:
             raise InvalidInputError(f"{self.model_path} takes inputs {names}, not ['features', 'mask']")
-        self.buffer = SlotBuffer(int(self.spec["slots"]), self.spec["views"])
+        self.hypotheses = Hypotheses(self.spec.get("hypotheses", {}))
+        self.buffer = SlotBuffer(int(self.spec["slots"]), self.spec["views"], self.hypotheses.names)
         self.uses_ego = bool(self.spec["ego"])
         self.max_age = max_age
         self.confidence_scale = float(confidence_scale)
@@ -292,6 +356,8 @@ class TmaEstimator(Estimator):
 
     def _reset(self) -> None:
         self.buffer.reset()
+        self.hypotheses.reset()
+        self._hyp_estimates: list = []
         self._ego_pose = None
         self._period: float | None = None
         self._step_meas: list[PoseMeasurement] = []
@@ -313,6 +379,7 @@ class TmaEstimator(Estimator):
         return super().observe(item, time)
 
     def update(self, observations, time: float) -> TargetEstimate:
+        self._hyp_estimates = self.hypotheses.update(observations, time, self.moving)
         self._step_meas, self._net_yaw = [], None
         est = super().update(observations, time)
         if est.position is not None and self._net_yaw is not None:
@@ -333,7 +400,8 @@ class TmaEstimator(Estimator):
         if not len(self.buffer):
             return TargetEstimate(None, 0.0, False, 0, "none")
         period = self._period or 0.0
-        feat, mask, anchor, frame_yaw = self.buffer.features(self._step, period, self.moving, ego)
+        feat, mask, anchor, frame_yaw = self.buffer.features(self._step, period, self.moving, ego,
+                                                             self._hyp_estimates)
         pos, yaw_cs, log_var = self.session.run(None, {"features": feat[None], "mask": mask[None]})
         self.last_outputs = (pos[0], yaw_cs[0], log_var[0])
         position, yaw = to_world(pos[0], yaw_cs[0], anchor, frame_yaw, period)

@@ -13,10 +13,12 @@ import pytest
 
 from devigrasp.bench import BenchConfigError, read_records
 from devigrasp.bench.checkpoints import MODELS_DIR
+from devigrasp.bench.spec import tma_ready
 from devigrasp.bench.suite import suite_configs, suite_plan
 from devigrasp.cli import main as cli_main
 
-CLASSICAL = ("oracle", "raw", "ema", "kalman", "thm")
+# the learned fusion's row runs where onnxruntime and its shipped model are
+CLASSICAL = ("oracle", "raw", "ema", "kalman", "thm") + (("tma",) if tma_ready() else ())
 LEARNED = ("teacher", "student")
 LEVELS = ("none", "easy", "medium", "difficult", "hard")
 
@@ -41,7 +43,9 @@ def test_paper_plan_has_every_table_cell_once(learned):
     assert [g.name for g in groups] == ["table2"] + ["table3"] * learned + ["table4", "unseen", "table5"]
     assert {g.name: set(g.cells()) for g in groups} == want
     every = [c for g in groups for c in g.cells()]
-    assert len(every) == len(set(every)) == (93 if learned else 65)
+    # per policy: Table 2's 5 levels, Table 4's 3 terrains, the unseen cell, Table 5's 4 motion cells
+    n_policies = len(CLASSICAL) + (len(LEARNED) if learned else 0)
+    assert len(every) == len(set(every)) == 13 * n_policies + (2 if learned else 0)
 
 
 def test_quick_is_the_same_cells_at_two_episodes_and_one_seed():

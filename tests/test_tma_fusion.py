@@ -5,6 +5,7 @@ and a smoke training on synthetic sequences that lowers the loss and resumes."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import subprocess
@@ -192,6 +193,12 @@ def test_smoke_training_lowers_the_loss_and_resumes(tmp_path):
     assert len(rows) == 6 and loss[-1] < loss[0] - 1.0
     assert float(rows[-1]["val_pos_mm"]) < 30.0
     assert path.exists() and (out / "stats.json").exists()
+    table = json.loads((out / "eval.json").read_text())
+    assert table[0]["group"] == "all" and table[0]["samples"] == int(rows[-1]["val_samples"])
+    assert table[0]["tma_med_mm"] == pytest.approx(float(rows[-1]["val_pos_med_mm"]), rel=1e-4)
+    assert "| all | all |" in (out / "eval.md").read_text()
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (out / "curves.png").stat().st_size > 1000
     model, doc = ckpt.load(out / "tma.pt", "tma")
     assert doc["kind"] == "tma" and model.config.slots == CFG.slots
     with pytest.raises(ValueError, match="--resume"):
@@ -208,3 +215,42 @@ def test_training_config_names_bad_keys_and_missing_data(tmp_path):
     with pytest.raises(ValueError, match="record-measurements"):
         TmaTrainConfig(data=[str(tmp_path / "none_*.npz")]).data_files()
     TmaTrainConfig.load(ROOT / "configs" / "learning" / "tma_cpu.json")
+
+
+def test_the_classical_policy_runs_on_the_tma_estimator_and_feeds_it_ego_motion(exported):
+    """``--policy tma`` is the classical policy fed by the learned fusion: the exported model
+    takes ego-motion, so an episode that did not hand it the arm base each step would raise."""
+    pytest.importorskip("pybullet")
+    from devigrasp.training.measurements import MeasurementGrid, record_measurements
+
+    net, path = exported
+    grid = MeasurementGrid(objects=["mug_classic_090"], levels=["none"], motions=["static"], max_steps=6,
+                           estimator="tma", model=str(path))
+    a = record_measurements(grid).arrays
+    assert net.config.ego and a["meas_valid"].any()
+    answered = a["est_valid"]
+    assert answered.any() and np.isfinite(a["est_position"][answered]).all()
+
+
+def test_bench_names_what_the_tma_row_needs(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from devigrasp.bench import BenchConfig, BenchConfigError
+
+    with pytest.raises(BenchConfigError, match=r"nothing.onnx.json beside it.*--checkpoint tma="):
+        BenchConfig(policies=["tma"], levels=["none"], checkpoints={"tma": str(tmp_path / "nothing.onnx")})
+    with pytest.raises(BenchConfigError, match="not a learned policy"):
+        BenchConfig(policies=["thm"], levels=["none"], checkpoints={"tma": str(tmp_path / "nothing.onnx")})
+
+
+def test_hypothesis_token_order_survives_the_checkpoint_and_the_sidecar(tmp_path):
+    """A JSON writer that sorts keys must not reorder the tokens the network was trained on."""
+    pytest.importorskip("onnx")
+    hyp = {"thm": {"inertia": 30.0}, "kalman": {"r0": 0.045}}
+    net = _net(0, TmaFusionConfig(slots=4, d_model=16, heads=2, layers=1, hypotheses=hyp))
+    ckpt.save(tmp_path / "m.pt", "tma", net, {})
+    back, _ = ckpt.load(tmp_path / "m.pt", "tma")
+    assert list(back.config.hypotheses) == ["thm", "kalman"] and back.config.tokens == 6
+    path = export_onnx(back, tmp_path / "m.onnx")
+    doc = json.loads(path.with_name("m.onnx.json").read_text())
+    assert [h[0] for h in doc["hypotheses"]] == ["thm", "kalman"]
+    assert doc["features"][-2:] == ["hyp_thm", "hyp_kalman"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,6 +47,31 @@ def test_slots_fill_newest_first_and_empty_slots_are_zero():
     for i in range(6):  # older measurements drop out
         _push(buf, 4 + i)
     assert len(buf) == 4 and buf.features(10, 0.0)[1].sum() == 4
+
+
+def test_hypothesis_tokens_follow_the_slots_and_are_masked_when_invalid():
+    from perception import TargetEstimate
+
+    buf = SlotBuffer(3, VIEWS, ("thm", "kalman"))
+    _push(buf, 0, 0, (1.0, 0.0, 0.5))
+    held = TargetEstimate(np.array([1.02, 0.01, 0.5]), 0.8, True, 2, "hold", yaw=0.1, yaw_std=0.05)
+    feat, mask, _, _ = buf.features(2, math.pi, False, None, [held, TargetEstimate(None, 0.0, False, 0, "none")])
+    names = feature_names(VIEWS, ("thm", "kalman"))
+    assert feat.shape == (5, len(names)) and mask.tolist() == [1, 0, 0, 1, 0]
+    assert feat[3, names.index("dx")] == pytest.approx(0.02) and feat[3, names.index("age")] == 2
+    assert feat[3, names.index("hyp_thm")] == 1 and feat[3, names.index("coverage")] == pytest.approx(0.8)
+    assert not feat[4].any() and not feat[3, names.index("view_forward")]
+    with pytest.raises(InvalidInputError, match="one estimate per hypothesis"):
+        buf.features(2, math.pi, False, None, [held])
+
+
+def test_the_shipped_config_s_hypotheses_are_the_classical_policy_s_estimators():
+    pytest.importorskip("pybullet")
+    from devigrasp.policies.classical import ESTIMATOR_OPTIONS
+
+    cfg = json.loads((Path(__file__).resolve().parents[1] / "configs" / "learning" / "tma_cpu.json").read_text())
+    hyp = cfg["model"]["hypotheses"]
+    assert hyp and all(hyp[name] == ESTIMATOR_OPTIONS[name] for name in hyp)
 
 
 def test_ego_frame_turns_and_moves_with_the_arm_base():

@@ -43,6 +43,8 @@ def make_policy(name: str, checkpoint: str | None = None):
     from ..policies.classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
 
     if name in CLASSICAL_ESTIMATORS:
+        if name == "tma" and checkpoint is not None:
+            return ClassicalGraspPolicy(name, estimator_options={"model": checkpoint})
         return ClassicalGraspPolicy(name)
     if name == "teacher" or name.startswith("teacher-") or name.startswith("student"):
         try:

@@ -69,6 +69,7 @@ from .spec import (
     object_order,
     objects_label,
     split_levels,
+    tma_problem,
     valid_levels,
     valid_motions,
     valid_terrains,
@@ -99,7 +100,7 @@ class BenchConfig:
     (stored absolute). episodes: episodes per (policy, level, terrain, seed) cell. seeds:
     ints (or ``"0,1,2"``). max_steps: episode limit [high-level steps]. checkpoints:
     ``{policy: path}`` for the learned policies (``teacher``, ``student``,
-    ``student-<variant>``), each required. videos: the first ``videos`` indices of each
+    ``student-<variant>``), each required, and for ``tma`` its ``.onnx`` (default the shipped one). videos: the first ``videos`` indices of each
     cell record a video. episode_fn: ``module:function`` of the episode function. motions:
     table motions (``static``, ``dq1``, ``dq2``), another dimension of the grid.
     """
@@ -146,10 +147,15 @@ class BenchConfig:
                 raise BenchConfigError(f"{name} must be an integer ≥ {low}, got {value!r}")
         checkpoints = {str(k): str(Path(v).expanduser().resolve()) for k, v in dict(self.checkpoints).items()}
         learned = [p for p in self.policies if is_learned(p)]
+        takes = learned + [p for p in self.policies if p == "tma"]
         for policy in checkpoints:
-            if policy not in learned:
+            if policy not in takes:
                 raise BenchConfigError(f"--checkpoint given for {policy!r}, which is not a learned policy of this "
-                                       f"run; learned policies here: {', '.join(learned) or 'none'}")
+                                       f"run; learned policies here: {', '.join(takes) or 'none'}")
+        if "tma" in self.policies:
+            problem = tma_problem(checkpoints.get("tma"))
+            if problem:
+                raise BenchConfigError(problem)
         for policy in learned:
             shipped = default_checkpoint(policy)
             if policy not in checkpoints and shipped is not None:

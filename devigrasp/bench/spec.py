@@ -49,8 +49,9 @@ def episode_fn_path(path: str) -> str:
 DEFAULT_MAX_STEPS = 150
 """Episode limit in high-level steps (DESIGN §3)."""
 
-CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm")
-"""The classical grasp policy fed by each estimator (DESIGN §7)."""
+CLASSICAL_POLICIES = ("oracle", "raw", "ema", "kalman", "thm", "tma")
+"""The classical grasp policy fed by each estimator (DESIGN §7); ``tma`` is the learned fusion
+(``perception.tma``), which needs onnxruntime (the ``onnx`` extra) and the shipped model."""
 
 LEARNED_POLICIES = ("teacher", "student")
 """Learned policies; ``student-<variant>`` and ``student-ga-<variant>`` name the student's
@@ -64,7 +65,7 @@ OBJECT_SETS = ("seen", "unseen")
 OBJECT_SUFFIXES = (".urdf", ".obj", ".stl")
 _FALLBACK_LEVELS = ("none", "easy", "medium", "difficult", "hard")
 _VARIANT = re.compile(r"^student-[a-z0-9][a-z0-9_+.-]*$")
-ESTIMATED_TEACHER_ESTIMATORS = tuple(p for p in CLASSICAL_POLICIES if p != "oracle")
+ESTIMATED_TEACHER_ESTIMATORS = tuple(p for p in CLASSICAL_POLICIES if p not in ("oracle", "tma"))
 """The estimators of ``teacher-<estimator>`` (``oracle``'s pose is the true one: ``teacher``)."""
 _ESTIMATED = re.compile(r"^teacher-(%s)$" % "|".join(ESTIMATED_TEACHER_ESTIMATORS))
 _SEED_TAG = "devigrasp-bench/v1"
@@ -119,6 +120,27 @@ def is_learned(policy: str) -> bool:
     """``teacher``, ``teacher-<estimator>``, ``student``, ``student-<variant>`` and
     ``student-ga-<variant>`` load a checkpoint (which must hold that variant)."""
     return policy in LEARNED_POLICIES or bool(_VARIANT.match(policy)) or bool(_ESTIMATED.match(policy))
+
+
+def tma_problem(model=None) -> str | None:
+    """Why the ``tma`` row cannot run here on ``model`` (an ``.onnx``; None: the shipped one,
+    ``assets/models/tma/tma.onnx``), or None when it can: onnxruntime or the model missing."""
+    from perception.tma import DEFAULT_MODEL, INSTALL_HINT, TMA_AVAILABLE  # noqa: PLC0415
+
+    if not TMA_AVAILABLE:
+        return f"policy 'tma' runs its learned fusion on onnxruntime: {INSTALL_HINT}"
+    path = DEFAULT_MODEL if model is None else Path(model)
+    side = path.with_name(path.name + ".json")
+    if path.suffix != ".onnx" or not (path.is_file() and side.is_file()):
+        return (f"policy 'tma' needs a model at {path} (an .onnx with {side.name} beside it): train one with "
+                "devigrasp train tma --config configs/learning/tma_cpu.json --out DIR and pass "
+                "--checkpoint tma=DIR/tma.onnx")
+    return None
+
+
+def tma_ready() -> bool:
+    """The ``tma`` row can run here (:func:`tma_problem` is None)."""
+    return tma_problem() is None
 
 
 def check_policy(policy: str) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 
 from .checkpoints import default_checkpoint
 from .report import ABLATION_ROWS
-from .spec import CLASSICAL_POLICIES, DEFAULT_EPISODE_FN, DEFAULT_MAX_STEPS, LEARNED_POLICIES, BenchConfigError
+from .spec import CLASSICAL_POLICIES, DEFAULT_EPISODE_FN, DEFAULT_MAX_STEPS, LEARNED_POLICIES, BenchConfigError, tma_ready
 
 LEVELS = ("none", "easy", "medium", "difficult", "hard")
 """Table 2's columns: no degradation and the paper's four levels."""
@@ -103,7 +103,8 @@ def suite_plan(name: str, learned: bool | None = None) -> list[SuiteGroup]:
     if name not in SUITES:
         raise BenchConfigError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}")
     learned = learned_available() if learned is None else learned
-    policies = CLASSICAL_POLICIES + (LEARNED_POLICIES if learned else ())
+    classical = tuple(p for p in CLASSICAL_POLICIES if p != "tma" or tma_ready())
+    policies = classical + (LEARNED_POLICIES if learned else ())
     groups = [SuiteGroup("table2", "Table 2: visual degradation levels", policies, LEVELS)]
     if learned and ablation_policies():
         groups.append(SuiteGroup("table3", "Table 3: ablation", ablation_policies(), (HARD_LEVEL,)))

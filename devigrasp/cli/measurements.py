@@ -30,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1, help="base seed of the episode seeds (default 1)")
     parser.add_argument("--terrain", default="flat", help="terrain (default flat)")
     parser.add_argument("--estimator", default="thm", help="the classical policy's estimator (default thm)")
+    parser.add_argument("--model", default=None,
+                        help="the tma estimator's .onnx (with --estimator tma; default the shipped one)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -48,7 +50,8 @@ def main(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out} is a folder; give the .npz file to write")
     grid = MeasurementGrid(objects=resolve_objects(args.objects, args.per_category), levels=_split(args.levels),
                            motions=_split(args.motions), episodes=args.episodes, seed=args.seed,
-                           max_steps=args.max_steps, terrain=args.terrain, estimator=args.estimator)
+                           max_steps=args.max_steps, terrain=args.terrain, estimator=args.estimator,
+                           model=args.model)
 
     def progress(i, n, run, outcome):
         if not args.quiet:

@@ -50,7 +50,7 @@ import numpy as np
 
 from .classical import CLASSICAL_ESTIMATORS, ClassicalGraspPolicy
 
-ESTIMATED_TEACHER_ESTIMATORS = tuple(e for e in CLASSICAL_ESTIMATORS if e != "oracle")
+ESTIMATED_TEACHER_ESTIMATORS = tuple(e for e in CLASSICAL_ESTIMATORS if e not in ("oracle", "tma"))
 """The estimators a ``teacher-<estimator>`` policy can run on (``oracle``'s pose is the true one)."""
 
 

@@ -163,6 +163,8 @@ class MeasurementGrid:
     max_steps: int = 150
     terrain: str = "flat"
     estimator: str = "thm"
+    model: str | None = None
+    """The ``tma`` estimator's ``.onnx`` (None: the shipped one); for ``estimator="tma"`` only."""
 
     def __post_init__(self) -> None:
         from perception import LEVELS
@@ -178,6 +180,8 @@ class MeasurementGrid:
         if self.estimator not in CLASSICAL_ESTIMATORS or self.estimator == "oracle":
             valid = [e for e in CLASSICAL_ESTIMATORS if e != "oracle"]
             raise ValueError(f"unknown recording estimator {self.estimator!r}; valid: {', '.join(valid)}")
+        if self.model is not None and self.estimator != "tma":
+            raise ValueError(f"a model is for the tma estimator, not {self.estimator!r}")
         if self.episodes < 1 or self.max_steps < 1 or self.seed < 0 or not self.objects:
             raise ValueError("need objects, episodes >= 1, max_steps >= 1 and seed >= 0")
 
@@ -197,7 +201,7 @@ def record_measurements(grid: MeasurementGrid, out=None, progress=None) -> Measu
     for i, (name, level, motion, e) in enumerate(runs):
         seed = episode_seed(grid.seed, name, e)
         task = get_task(grid.terrain, level, name, grid.max_steps, render_views=True, motion=motion)
-        policy = make_policy(grid.estimator)
+        policy = make_policy(grid.estimator, grid.model)
         rec.start(policy, seed=seed, level=level, motion=motion, object_name=name)
         out_ = run_task_episode(task, policy, seed, object_name=name, max_steps=grid.max_steps, recorder=rec)
         rec.close(policy, out_.success)

@@ -459,11 +459,13 @@ def _train_tma(args) -> int:
     def progress(row):
         if not args.no_progress:
             print(f"epoch {row['epoch']}: train {row['train_loss']:.3f} val {row['val_loss']:.3f} "
-                  f"pos {row['val_pos_mm']:.1f} mm (estimator {row['val_est_pos_mm']:.1f}, newest "
-                  f"{row['val_newest_pos_mm']:.1f}) yaw {row['val_yaw_deg']:.1f} deg", file=sys.stderr, flush=True)
+                  f"pos median {row['val_pos_med_mm']:.1f} mm (estimator {row['val_est_med_mm']:.1f}, newest "
+                  f"{row['val_newest_med_mm']:.1f}) yaw {row['val_yaw_deg']:.1f} deg", file=sys.stderr, flush=True)
 
     path = train(cfg, Path(args.out), resume=args.resume, root=Path(__file__).resolve().parents[2],
                  command=command, progress=progress)
-    print(f"wrote {path} (+ {path.name}.json), {Path(args.out) / 'tma.pt'}, {Path(args.out) / 'log.csv'}")
+    out = Path(args.out)
+    print(f"wrote {path} (+ {path.name}.json), {out / 'tma.pt'}, {out / 'log.csv'}, {out / 'curves.png'}, "
+          f"{out / 'eval.md'}")
     return 0
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from ...grasps.profiles import PLAN_WEIGHTS
 
-CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm")
+CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm", "tma")
 
 JAWS_SHUT = 0.02
 """[rad] ``|jointGripper|`` below this: the jaws are shut on nothing (CLOSE, and a drop in the lift)."""

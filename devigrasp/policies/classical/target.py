@@ -66,6 +66,8 @@ class TargetTracker:
             measurements.append(estimate_pose(frame, self.model, support, prior))
         valid = [m.position for m in measurements if m is not None and m.valid]
         self.measured = np.mean(valid, axis=0) if valid else None
+        if hasattr(self.estimator, "set_ego"):  # a learned fusion reads the base's motion (odometry)
+            self.estimator.set_ego(obs.arm_base_world)
         est = self.estimator.update(measurements, obs.time)
         self.last_estimate = est
         if not est.valid or est.position is None:
