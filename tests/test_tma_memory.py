@@ -144,3 +144,18 @@ def test_recorder_writes_the_schema_on_one_short_episode(recorded):
     assert json.loads(str(a["meta"]))["estimator"] == "thm"
     ep = seqs.episode(0)
     assert ep["object"] == "mug_classic_090" and len(ep["step"]) == n
+
+
+def test_recording_with_two_workers_writes_the_same_file_as_one():
+    pytest.importorskip("pybullet")
+    from devigrasp.training.measurements import MeasurementGrid, record_measurements
+
+    grid = MeasurementGrid(objects=["mug_classic_090", "ball_golf_043"], levels=["difficult"], motions=["static"],
+                           max_steps=4)
+    one, two = record_measurements(grid).arrays, record_measurements(grid, workers=2).arrays
+    assert one["ep_object"].tolist() == ["mug_classic_090", "ball_golf_043"]
+    for key in one:
+        if key != "meta":
+            np.testing.assert_array_equal(one[key], two[key], err_msg=key)
+    with pytest.raises(ValueError, match="workers"):
+        record_measurements(grid, workers=0)

@@ -4,8 +4,8 @@ Runs the classical policy with its estimator (``thm`` by default) over objects Ã
 motions Ã— episodes and writes ``perception.sequences.MeasurementSequences`` (the schema is in
 that module): what a learned fusion (``devigrasp train tma``) trains on.
 
-    devigrasp record-measurements --out data/tma/train.npz --levels easy,medium,difficult,hard \\
-        --motions static,dq1,dq2 --objects seen --episodes 2
+    devigrasp record-measurements --out data/tma/train.npz --levels none,easy,medium,difficult,hard \\
+        --motions static,dq1,dq2 --objects seen --episodes 1 --seed 1000 --workers 2
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimator", default="thm", help="the classical policy's estimator (default thm)")
     parser.add_argument("--model", default=None,
                         help="the tma estimator's .onnx (with --estimator tma; default the shipped one)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1; the file is the same)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -59,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"[{i + 1}/{n}] {name} {level} {motion} #{e}: {'success' if outcome.success else outcome.failure_reason}"
                   f" in {outcome.steps} steps", file=sys.stderr, flush=True)
 
-    seqs = record_measurements(grid, args.out, progress)
+    seqs = record_measurements(grid, args.out, progress, workers=args.workers)
     if not args.quiet:
         meta = seqs.meta
         print(f"wrote {args.out}: {len(seqs)} steps of {seqs.n_episodes} episodes "

@@ -190,24 +190,60 @@ class MeasurementGrid:
                 for m in self.motions]
 
 
-def record_measurements(grid: MeasurementGrid, out=None, progress=None) -> MeasurementSequences:
-    """Run ``grid``'s episodes with the classical policy and its estimator; the sequences
-    (written to ``out`` as ``.npz`` when given). ``progress(i, n, run, outcome)`` after each."""
+def _record_run(grid: MeasurementGrid, index: int):
+    """Record run ``index`` of ``grid``: ``(index, rows, episode dict, views, outcome)``."""
     from ..bench.episode import get_task, make_policy, run_task_episode
 
+    name, level, motion, e = grid.runs()[index]
+    seed = episode_seed(grid.seed, name, e)
+    task = get_task(grid.terrain, level, name, grid.max_steps, render_views=True, motion=motion)
+    policy = make_policy(grid.estimator, grid.model)
     rec = MeasurementRecorder()
+    rec.start(policy, seed=seed, level=level, motion=motion, object_name=name)
+    outcome = run_task_episode(task, policy, seed, object_name=name, max_steps=grid.max_steps, recorder=rec)
+    rec.close(policy, outcome.success)
+    ep = {k: v for k, v in rec.episodes[0].items() if k not in ("start", "end")}
+    return index, rec.rows, ep, rec.views, outcome
+
+
+def record_measurements(grid: MeasurementGrid, out=None, progress=None, workers: int = 1) -> MeasurementSequences:
+    """Run ``grid``'s episodes with the classical policy and its estimator; the sequences
+    (written to ``out`` as ``.npz`` when given). ``progress(i, n, run, outcome)`` after each.
+    workers: processes (the file is the same whatever their number: episodes keep the grid's
+    order)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     runs = grid.runs()
-    succeeded = 0
-    for i, (name, level, motion, e) in enumerate(runs):
-        seed = episode_seed(grid.seed, name, e)
-        task = get_task(grid.terrain, level, name, grid.max_steps, render_views=True, motion=motion)
-        policy = make_policy(grid.estimator, grid.model)
-        rec.start(policy, seed=seed, level=level, motion=motion, object_name=name)
-        out_ = run_task_episode(task, policy, seed, object_name=name, max_steps=grid.max_steps, recorder=rec)
-        rec.close(policy, out_.success)
-        succeeded += out_.success
+    done: dict = {}
+
+    def finished(result, k):
+        done[result[0]] = result
         if progress is not None:
-            progress(i, len(runs), (name, level, motion, e), out_)
+            progress(k, len(runs), runs[result[0]], result[4])
+
+    if workers == 1:
+        for k, i in enumerate(range(len(runs))):
+            finished(_record_run(grid, i), k)
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from ..bench.runner import _mp_context
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context()) as pool:
+            futures = [pool.submit(_record_run, grid, i) for i in range(len(runs))]
+            for k, fut in enumerate(as_completed(futures)):
+                finished(fut.result(), k)
+    rec = MeasurementRecorder()
+    for i in range(len(runs)):
+        _, rows, ep, views, _ = done[i]
+        if not rows:
+            continue
+        if rec.views is not None and views != rec.views:
+            raise ValueError(f"views changed from {rec.views} to {views}")
+        rec.views = views
+        rec.episodes.append({**ep, "start": len(rec.rows), "end": len(rec.rows) + len(rows)})
+        rec.rows.extend(rows)
+    succeeded = sum(bool(done[i][4].success) for i in done)
     meta = {"command": "devigrasp record-measurements", "estimator": grid.estimator, "terrain": grid.terrain,
             "levels": grid.levels, "motions": grid.motions, "objects": grid.objects, "episodes": grid.episodes,
             "seed": grid.seed, "max_steps": grid.max_steps, "episodes_run": len(runs),
