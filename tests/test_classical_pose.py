@@ -98,3 +98,30 @@ def test_the_episode_perf_suite_times_every_phase_group_of_a_whole_episode():
         parts = [out[f"bench.episode.{group}.{k}_ms"] for k in ("physics", "control", "cameras", "policy")]
         # each part is inside every step it was timed in, so its median is at most the step's
         assert all(0 <= p <= out[f"bench.episode.{group}.step_ms"] for p in parts)
+
+
+def test_the_reach_check_is_made_from_the_base_s_actual_pose_on_the_terrain():
+    """On a landing the base stands pitched and higher than on flat ground: the candidates'
+    reach is solved in the arm-base frame the observation gives, not the flat stance's."""
+    from dataclasses import replace
+
+    from controllers.model import rpy_to_matrix
+
+    task = get_task("flat", "none", "box_cracker_180")
+    obs = task.reset(2, object_name="box_cracker_180")
+    policy = ClassicalGraspPolicy("oracle")
+    policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+    T_obj = obs.object_pose_world
+    T_near = T_obj @ np.linalg.inv(np.array([[1, 0, 0, 0.45], [0, 1, 0, 0], [0, 0, 1, -0.35], [0, 0, 0, 1.0]]))
+    T_near[:3, :3] = np.eye(3)  # an arm base 0.45 m behind the object and 0.35 m above its base
+    pitched = T_near.copy()
+    pitched[:3, :3] = rpy_to_matrix(0.0, -0.2, 0.0)  # nose up, as on the ramp's landing
+    pitched[2, 3] += 0.05
+    for T_ab in (T_near, pitched):
+        plan = policy.planner.plan(replace(obs, arm_base_world=T_ab), T_obj)
+        assert plan is not None
+        _, T_grasp_world, _, _, _, _, q = plan
+        T_goal = np.linalg.inv(T_ab) @ T_grasp_world  # the grasp in that arm base's frame
+        assert np.linalg.norm(policy.ik.error(q, T_goal)[:3]) < 0.01
+    flat_q = policy.planner.plan(replace(obs, arm_base_world=T_near), T_obj)[6]
+    assert np.abs(flat_q - q).max() > 0.05  # the pitched base needs other joint angles
