@@ -86,6 +86,13 @@ class ClassicalConfig:
     lost_hold_steps: int = 6
     """Steps the hand stands still when the target is lost near the object, before it backs
     off to look (the hand itself may hide the target)."""
+    search_clear_range: float = 1.2
+    """[m] a target never seen yet: while the forward view shows nothing within this range
+    higher than 15 cm under the arm base, the base walks ahead to look (a far target, beyond
+    a ramp or stairs, is too small to segment); otherwise it backs off (a high table's object
+    above the view)."""
+    search_speed: float = 0.15
+    """[m/s] the walk ahead of ``search_clear_range``."""
     converge_window: int = 5
     converge_std: float = 0.006
     """[m] ALIGN waits (standing) until the object estimate's std over the last

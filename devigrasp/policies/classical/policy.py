@@ -51,7 +51,7 @@ from controllers.gripper import tip_aperture
 
 from ...task.grasp_task import ACTION_SCALE, StepObservation, normalize_action
 from .config import CLASSICAL_ESTIMATORS, ESTIMATOR_OPTIONS, JAWS_SHUT, ClassicalConfig, Phase
-from .geometry import pose, rpy_delta, wrap_half_turn, yaw_of
+from .geometry import pixels_to_world, pose, rpy_delta, wrap_half_turn, yaw_of
 from .lift import LiftPath
 from .motion import TargetMotion
 
@@ -268,6 +268,24 @@ class ClassicalGraspPolicy:
         p = self._plan
         self._plan = (p[0], self.object_world @ rel_grasp, self.object_world @ rel_pre, *p[3:])
 
+    def _clear_ahead(self, obs: StepObservation) -> bool:
+        """Nothing in the forward view's middle third stands higher than 15 cm under the arm
+        base within ``cfg.search_clear_range`` of it (a table; a ramp or steps rising ahead
+        are lower). Fewer than 5 such points count as none."""
+        frame = obs.views.get("forward")
+        if frame is None:
+            return False
+        h, w = frame.depth.shape
+        v, u = np.mgrid[0:h:2, w // 3: 2 * w // 3: 2]
+        d = frame.depth[v, u].astype(float)
+        ok = np.isfinite(d) & (d > 0.05)
+        if not ok.any():
+            return True
+        pw = pixels_to_world(frame, u[ok], v[ok], d[ok])
+        base = obs.arm_base_world[:3, 3]
+        near = np.hypot(pw[0] - base[0], pw[1] - base[1]) < self.cfg.search_clear_range
+        return int(np.count_nonzero(near & (pw[2] > base[2] - 0.15))) < 5
+
     def _pace(self, obs: StepObservation) -> tuple[float, float]:
         """(v, ω) that keep a moving target where it stood from the arm base when the grasp
         was planned (``_plan_seen``), within the command's limits; (0, 0) for a still one."""
@@ -450,12 +468,15 @@ class ClassicalGraspPolicy:
                 self._resume, self._phase_steps = Phase.PREGRASP, 0
                 return self._toward(obs, self._ready_pose(obs), self._open_command())
             # base stopped; the wrist camera keeps looking where the target was last seen.
-            # Never seen at all (a high table's object above the forward camera's view): the
-            # wrist camera looks straight ahead, and after a few steps the base backs off
-            # slowly, which lowers the target into the forward view.
+            # Never seen at all: the wrist camera looks straight ahead and after a few steps
+            # the base walks ahead when nothing is near in front (the target is too far to
+            # segment), else backs off slowly (a high table's object above the forward view:
+            # backing lowers it into the view)
             self._lost_steps += 1
             if self.object_world is None:
-                v = -0.12 if self._lost_steps > 5 else 0.0
+                v = 0.0
+                if self._lost_steps > 5:
+                    v = cfg.search_speed if self._clear_ahead(obs) else -0.12
                 return self._toward(obs, obs.arm_base_world @ pose(self.cfg.ready_position, (0.0, 0.0, 0.0)), 0.5, v)
             return self._toward(obs, self._ready_pose(obs), 0.5)
         self._lost_steps = 0
