@@ -474,10 +474,12 @@ class ClassicalGraspPolicy:
             # backing lowers it into the view)
             self._lost_steps += 1
             if self.object_world is None:
-                v = 0.0
-                if self._lost_steps > 5:
-                    v = cfg.search_speed if self._clear_ahead(obs) else -0.12
-                return self._toward(obs, obs.arm_base_world @ pose(self.cfg.ready_position, (0.0, 0.0, 0.0)), 0.5, v)
+                if self._lost_steps > 5 and self._clear_ahead(obs):
+                    # the walk's own hand pose: a hand held out level tips the trunk on a ramp
+                    return self._toward(obs, obs.arm_base_world @ pose(cfg.ready_position, cfg.ready_rpy), 0.5,
+                                        cfg.search_speed)
+                v = -0.12 if self._lost_steps > 5 else 0.0
+                return self._toward(obs, obs.arm_base_world @ pose(cfg.ready_position, (0.0, 0.0, 0.0)), 0.5, v)
             return self._toward(obs, self._ready_pose(obs), 0.5)
         self._lost_steps = 0
         if self.phase == Phase.WAIT:
