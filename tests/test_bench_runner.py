@@ -90,6 +90,18 @@ def test_user_object_directory(tmp_path):
 # --------------------------------------------------------------------------- run + resume
 
 
+def test_an_archived_folder_s_gzipped_records_are_read(tmp_path):
+    import gzip
+
+    out = tmp_path / "run"
+    run_bench(config(), out, quiet=True)
+    records = read_records(out)
+    path = out / "episodes.jsonl"
+    (out / "episodes.jsonl.gz").write_bytes(gzip.compress(path.read_bytes()))
+    path.unlink()
+    assert read_records(out) == records
+
+
 def test_serial_run_resume_and_summary(tmp_path):
     out = tmp_path / "run"
     outcome = run_bench(config(), out, quiet=True)
@@ -314,7 +326,7 @@ def test_a_learned_policy_without_checkpoint_gets_the_shipped_one(tmp_path, monk
 
 
 @pytest.mark.parametrize("flags, expected", [
-    (["--policy", "vbc"], "valid policies: oracle, raw, ema, kalman, thm, teacher, student"),
+    (["--policy", "vbc"], "valid policies: oracle, raw, ema, kalman, thm, tma, teacher, student"),
     (["--level", "extreme"], "valid levels: none, easy, medium, difficult, hard"),
     (["--terrain", "moon"], "valid terrains: flat, rough, slope, stairs"),
     (["--objects", "/no/such/objects"], "valid: seen, unseen, a .urdf/.obj/.stl file"),

@@ -61,8 +61,14 @@ def _scan(data: bytes, source: Path) -> tuple[list[dict[str, Any]], int]:
 
 
 def read_records(out: str | os.PathLike) -> list[dict[str, Any]]:
-    """The finished episodes in ``out/episodes.jsonl`` (a torn last line ignored)."""
+    """The finished episodes in ``out/episodes.jsonl`` (a torn last line ignored), or in
+    ``out/episodes.jsonl.gz`` where only that is (an archived results folder)."""
     path = Path(out) / EPISODES_FILE
+    packed = path.with_name(path.name + ".gz")
+    if not path.exists() and packed.exists():
+        import gzip
+
+        return _scan(gzip.decompress(packed.read_bytes()), packed)[0]
     if not path.exists():
         raise FileNotFoundError(f"no {EPISODES_FILE} in {out}: run `devigrasp bench --out {out}` first")
     return _scan(path.read_bytes(), path)[0]
