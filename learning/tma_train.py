@@ -62,6 +62,10 @@ class TmaTrainConfig:
     max_minutes: float = 25.0
     """Stop (and export) after this wall time [min], whatever ``epochs`` says."""
     threads: int = 1
+    smooth_weight: float = 0.0
+    """Weight of the step-to-step term: the L1 error of the change of the world position from
+    the step before, over the targets' scale (the policy re-plans when its estimate moves:
+    an estimate right on average that jitters from step to step costs it re-plans)."""
     position_loss: str = "nll"
     """``"nll"``: the position by its Gaussian likelihood; ``"l1"``: by its L1 error (the
     median), the variances by the likelihood (``learning.tma_fusion.tma_loss``)."""
@@ -135,17 +139,20 @@ def build_samples(seqs: MeasurementSequences, cfg: TmaFusionConfig, episodes=Non
     ``target_yaw_cs`` (S, 2), ``has_yaw`` (S,), and for the metrics ``est_error`` (S,) [m]
     (the recording estimator's horizontal error, NaN when invalid), ``episode`` (S,), the
     episode's ``level`` and ``motion`` and the views that measured the target this step
-    (``seen``: ``"forward+wrist"``, ``"wrist"``, ``"no view"``…) (S,) str."""
+    (``seen``: ``"forward+wrist"``, ``"wrist"``, ``"no view"``…) (S,) str; the frame of each
+    sample (``anchor`` (S, 3) [m], ``frame_yaw`` (S,)) and ``prev`` (S,), the index of the same
+    episode's sample of the step before (-1: none)."""
     if tuple(seqs.views) != tuple(cfg.views):
         raise ValueError(f"the data's views {seqs.views} differ from the model's {list(cfg.views)}")
     out = {k: [] for k in ("features", "mask", "target_position", "target_yaw_cs", "has_yaw", "est_error",
-                           "episode", "level", "motion", "seen")}
+                           "episode", "level", "motion", "seen", "anchor", "frame_yaw", "prev")}
     for e in range(seqs.n_episodes) if episodes is None else episodes:
         ep = seqs.episode(e)
         period = symmetry_period(ep["symmetry"])
         buf = SlotBuffer(cfg.slots, cfg.views, list(cfg.hypotheses))
         hyp = Hypotheses(cfg.hypotheses)
         z0 = float(ep["object_position"][0][2]) if len(ep["step"]) else 0.0
+        last = None  # (step, sample index) of this episode's previous sample
         for i in range(len(ep["step"])):
             step = int(ep["step"][i])
             ego = ep["arm_base_world"][i] if cfg.ego else None
@@ -175,14 +182,18 @@ def build_samples(seqs: MeasurementSequences, cfg: TmaFusionConfig, episodes=Non
             err = np.linalg.norm(est[:2] - ep["object_position"][i][:2]) if ep["est_valid"][i] else np.nan
             out["est_error"].append(err)
             out["episode"].append(e)
+            out["anchor"].append(anchor)
+            out["frame_yaw"].append(frame_yaw)
+            out["prev"].append(last[1] if last is not None and last[0] == step - 1 else -1)
+            last = (step, len(out["prev"]) - 1)
             out["level"].append(ep["level"])
             out["motion"].append(ep["motion"])
             seen = [cfg.views[v] for v in range(len(cfg.views)) if ep["meas_valid"][i, v]]
             out["seen"].append("+".join(seen) or "no view")
     shapes = {"features": (0, cfg.tokens, cfg.n_features), "mask": (0, cfg.tokens), "target_position": (0, 3),
-              "target_yaw_cs": (0, 2)}
+              "target_yaw_cs": (0, 2), "anchor": (0, 3)}
     labels = ("level", "motion", "seen")
-    return {k: (np.asarray(v, dtype=str) if k in labels else
+    return {k: (np.asarray(v, dtype=str) if k in labels else np.asarray(v, dtype=np.int64) if k == "prev" else
                 np.asarray(v, dtype=np.float32) if v else np.zeros(shapes.get(k, (0,)), np.float32))
             for k, v in out.items()}
 
@@ -207,16 +218,37 @@ def _tensors(samples: dict):
                                                        "has_yaw"))
 
 
-def _predict_errors(model, samples: dict, batch: int = 1024) -> np.ndarray:
-    """Horizontal position error [m] of the network on every sample."""
+def _predict(model, samples: dict, batch: int = 1024) -> np.ndarray:
+    """The network's position offsets (S, 3) [m, sample frame] on every sample."""
     model.eval()
-    feats, mask, tp = (torch.from_numpy(samples[k]) for k in ("features", "mask", "target_position"))
+    feats, mask = (torch.from_numpy(samples[k]) for k in ("features", "mask"))
     out = []
     with torch.no_grad():
         for lo in range(0, len(mask), batch):
-            p, _, _ = model(feats[lo:lo + batch], mask[lo:lo + batch])
-            out.append((p[:, :2] - tp[lo:lo + batch, :2]).norm(dim=1))
-    return torch.cat(out).numpy() if out else np.zeros(0)
+            out.append(model(feats[lo:lo + batch], mask[lo:lo + batch])[0])
+    return torch.cat(out).numpy() if out else np.zeros((0, 3), np.float32)
+
+
+def _world(offset: np.ndarray, samples: dict) -> np.ndarray:
+    c, s = np.cos(samples["frame_yaw"]), np.sin(samples["frame_yaw"])
+    return np.stack([samples["anchor"][:, 0] + c * offset[:, 0] - s * offset[:, 1],
+                     samples["anchor"][:, 1] + s * offset[:, 0] + c * offset[:, 1]], axis=1)
+
+
+def _step_error(offset: np.ndarray, samples: dict) -> np.ndarray:
+    """[m] per sample, how far the estimate's move from the step before is from the truth's
+    (NaN where the sample has no step before, or the estimate none)."""
+    w, t = _world(offset, samples), _world(samples["target_position"], samples)
+    prev = samples["prev"]
+    out = np.full(len(prev), np.nan)
+    has = prev >= 0
+    out[has] = np.linalg.norm((w[has] - w[prev[has]]) - (t[has] - t[prev[has]]), axis=1)
+    return out
+
+
+def _predict_errors(model, samples: dict, batch: int = 1024) -> np.ndarray:
+    """Horizontal position error [m] of the network on every sample."""
+    return np.linalg.norm(_predict(model, samples, batch)[:, :2] - samples["target_position"][:, :2], axis=1)
 
 
 def condition_table(model, samples: dict, estimator: str = "recording") -> list[dict]:
@@ -225,13 +257,21 @@ def condition_table(model, samples: dict, estimator: str = "recording") -> list[
     ``estimator``'s) and the median of the newest measurement's, per motion × level and per
     views seen: where the fusion wins and where it loses."""
     cfg = model.config
-    net = _predict_errors(model, samples)
-    others = {}
+    offsets = _predict(model, samples)
+    net = np.linalg.norm(offsets[:, :2] - samples["target_position"][:, :2], axis=1)
+    net_step = _step_error(offsets, samples)
+    others, steps = {}, {}
     if cfg.hypotheses:
         for j, name in enumerate(cfg.hypotheses):
             tok = cfg.slots + j
             err = np.linalg.norm(samples["features"][:, tok, 0:2] - samples["target_position"][:, :2], axis=1)
-            others[name] = np.where(samples["mask"][:, tok] > 0.5, err, np.nan)
+            has = samples["mask"][:, tok] > 0.5
+            others[name] = np.where(has, err, np.nan)
+            step = _step_error(samples["features"][:, tok, 0:3], samples)
+            step[~has] = np.nan
+            step[samples["prev"] >= 0] = np.where(has[samples["prev"][samples["prev"] >= 0]],
+                                                  step[samples["prev"] >= 0], np.nan)
+            steps[name] = step
     else:
         others[estimator] = samples["est_error"]
     newest = np.linalg.norm(samples["target_position"][:, :2], axis=1)
@@ -252,6 +292,9 @@ def condition_table(model, samples: dict, estimator: str = "recording") -> list[
             row[f"{name}_med_mm"] = 1e3 * float(np.median(e)) if len(e) else math.nan
             row[f"{name}_p90_mm"] = 1e3 * float(np.percentile(e, 90)) if len(e) else math.nan
         row["newest_med_mm"] = 1e3 * float(np.median(newest[sel]))
+        for name, err in [("tma", net_step), *steps.items()]:
+            e = err[sel][np.isfinite(err[sel])]
+            row[f"{name}_step_mm"] = 1e3 * float(np.median(e)) if len(e) else math.nan
         rows.append(row)
     return rows
 
@@ -259,15 +302,20 @@ def condition_table(model, samples: dict, estimator: str = "recording") -> list[
 def write_condition_table(rows: list[dict], path: Path, where: str = "the validation episodes") -> Path:
     """``rows`` of :func:`condition_table` as a Markdown table."""
     names = [k[:-7] for k in rows[0] if k.endswith("_med_mm") and k not in ("tma_med_mm", "newest_med_mm")]
+    stepped = [n for n in ["tma", *names] if f"{n}_step_mm" in rows[0]]
     head = "| motion / views | level | samples | tma median | tma p90 | " + " | ".join(
-        f"{n} median | {n} p90" for n in names) + " | newest median |"
-    lines = [head, "|---|---|--:|" + "--:|" * (3 + 2 * len(names))]
+        f"{n} median | {n} p90" for n in names) + " | newest median | " + " | ".join(
+        f"{n} step" for n in stepped) + " |"
+    lines = [head, "|---|---|--:|" + "--:|" * (3 + 2 * len(names) + len(stepped))]
     for r in rows:
         cells = [f"{r['tma_med_mm']:.1f}", f"{r['tma_p90_mm']:.1f}"]
         cells += [f"{r[f'{n}_{q}_mm']:.1f}" for n in names for q in ("med", "p90")] + [f"{r['newest_med_mm']:.1f}"]
+        cells += [f"{r[f'{n}_step_mm']:.1f}" for n in stepped]
         lines.append(f"| {r['group']} | {r['value']} | {r['samples']} | " + " | ".join(cells) + " |")
     path.write_text(f"Horizontal position error [mm] on {where}, steps whose newest measurement is at most "
-                    "max_age steps old, the object resting as placed.\n\n" + "\n".join(lines) + "\n")
+                    "max_age steps old, the object resting as placed; *step*: the median error of the "
+                    "estimate's move from the step before against the truth's (what makes the policy "
+                    "re-plan).\n\n" + "\n".join(lines) + "\n")
     return path
 
 
@@ -299,6 +347,28 @@ def plot_curves(log_csv: Path, out_png: Path) -> Path | None:
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
     return out_png
+
+
+def _world_xy(offset, anchor, frame_yaw):
+    c, s = torch.cos(frame_yaw), torch.sin(frame_yaw)
+    return torch.stack([anchor[:, 0] + c * offset[:, 0] - s * offset[:, 1],
+                        anchor[:, 1] + s * offset[:, 0] + c * offset[:, 1]], dim=1)
+
+
+def _smooth_loss(model, t: dict, idx, position):
+    """Mean L1 error, over the targets' scale, of the predicted world position's change from
+    the step before against the truth's, on the samples of ``idx`` that have one."""
+    prev = t["prev"][idx]
+    has = prev >= 0
+    if not bool(has.any()):
+        return position.sum() * 0.0
+    cur, before = idx[has], prev[has]
+    p_before, _, _ = model(t["features"][before], t["mask"][before])
+    move = (_world_xy(position[has], t["anchor"][cur], t["frame_yaw"][cur])
+            - _world_xy(p_before, t["anchor"][before], t["frame_yaw"][before]))
+    truth = (_world_xy(t["target_position"][cur], t["anchor"][cur], t["frame_yaw"][cur])
+             - _world_xy(t["target_position"][before], t["anchor"][before], t["frame_yaw"][before]))
+    return ((move - truth).abs() / model.target_std[:2]).sum(dim=1).mean()
 
 
 def _evaluate(model, samples: dict, batch: int, yaw_weight: float) -> dict:
@@ -337,7 +407,14 @@ def _split(seqs_list, val_fraction: float, seed: int):
 
 
 def _concat(parts: list[dict]) -> dict:
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out, offset = {}, 0
+    prev = []
+    for p in parts:  # the previous-sample indices point into their own part
+        prev.append(np.where(p["prev"] >= 0, p["prev"] + offset, -1))
+        offset += len(p["prev"])
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "prev"}
+    out["prev"] = np.concatenate(prev).astype(np.int64)
+    return out
 
 
 def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = None, command: str = "",
@@ -384,6 +461,8 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
     est_err = va["est_error"][np.isfinite(va["est_error"])]
     newest = np.linalg.norm(va["target_position"][:, :2], axis=1)  # the anchor is the newest measurement
     feats, mask, tp, ty, hy = _tensors(tr)
+    tr_t = {"features": feats, "mask": mask, "target_position": tp, "prev": torch.from_numpy(tr["prev"]),
+            "anchor": torch.from_numpy(tr["anchor"]), "frame_yaw": torch.from_numpy(tr["frame_yaw"])}
     scale = model.target_std.clone() if cfg.position_loss == "l1" else None
     n = len(mask)
     t0 = time.perf_counter()
@@ -396,6 +475,8 @@ def train(cfg: TmaTrainConfig, out, resume: bool = False, root: Path | None = No
             idx = order[lo:lo + cfg.batch_size]
             p, cs, lv = model(feats[idx], mask[idx])
             loss, _ = tma_loss(p, cs, lv, tp[idx], ty[idx], hy[idx], cfg.yaw_weight, scale)
+            if cfg.smooth_weight > 0:
+                loss = loss + cfg.smooth_weight * _smooth_loss(model, tr_t, idx, p)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
