@@ -254,3 +254,28 @@ def test_hypothesis_token_order_survives_the_checkpoint_and_the_sidecar(tmp_path
     doc = json.loads(path.with_name("m.onnx.json").read_text())
     assert [h[0] for h in doc["hypotheses"]] == ["thm", "kalman"]
     assert doc["features"][-2:] == ["hyp_thm", "hyp_kalman"]
+
+
+def test_the_step_to_step_term_is_zero_on_the_truth_and_trains(tmp_path):
+    from learning.tma_train import _concat, _smooth_loss
+
+    samples = _concat([build_samples(MeasurementSequences.load(_synthetic(tmp_path / "seq.npz")), CFG)])
+    assert (samples["prev"] >= -1).all() and (samples["prev"] >= 0).sum() > 50
+    t = {k: torch.from_numpy(samples[k]) for k in ("features", "mask", "target_position", "prev", "anchor",
+                                                   "frame_yaw")}
+    net = _net(0)
+    idx = torch.arange(len(samples["prev"]))
+    assert float(_smooth_loss(net, t, idx, t["target_position"])) > 0  # the net's step before is not the truth
+    net.forward = lambda f, m: (t["target_position"][_row(f, t["features"])], None, None)  # a perfect net
+    assert float(_smooth_loss(net, t, idx, t["target_position"])) == pytest.approx(0.0, abs=1e-6)
+    cfg = TmaTrainConfig(data=[str(tmp_path / "seq.npz")], model=CFG.to_dict(), epochs=2, batch_size=32,
+                         val_fraction=0.2, smooth_weight=1.0)
+    train(cfg, tmp_path / "run")
+    rows = json.loads((tmp_path / "run" / "eval.json").read_text())
+    assert math.isfinite(rows[0]["tma_step_mm"])
+
+
+def _row(features, all_features):
+    """Indices of ``features``' rows in ``all_features`` (for a stand-in network)."""
+    flat = all_features.reshape(len(all_features), -1)
+    return torch.stack([torch.nonzero((flat == f.reshape(1, -1)).all(dim=1))[0, 0] for f in features])
