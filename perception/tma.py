@@ -326,8 +326,8 @@ class TmaEstimator(Estimator):
 
     Feed it :class:`~perception.pose.PoseMeasurement` s (one per view, None for a view that
     gave nothing); a model trained with ego-motion also needs :meth:`set_ego` with the
-    arm-base pose each step before :meth:`update`. The estimate's ``yaw`` is the network's,
-    modulo the object's symmetry; ``confidence`` is ``s² / (s² + mean positional variance)``.
+    arm-base pose each step before :meth:`update`. The estimate's ``yaw`` (modulo the object's
+    symmetry) is the ``yaw_from`` hypothesis's while it has one, else the network's; ``confidence`` is ``s² / (s² + mean positional variance)``.
 
     Args:
         model: the exported ``.onnx`` (its ``.onnx.json`` sidecar beside it).
@@ -335,13 +335,16 @@ class TmaEstimator(Estimator):
             always).
         confidence_scale: s [m].
         threads: ONNX Runtime intra-op threads (1: one core).
+        yaw_from: the hypothesis whose yaw the estimate takes while it has one (None, or a
+            model without it: the network's yaw head, its weaker output,
+            ``docs/results/tma-fusion``).
     """
 
     name = "tma"
     yaw_mode = "latest"
 
     def __init__(self, *, model=DEFAULT_MODEL, max_age: int | None = None, confidence_scale: float = 0.05,
-                 threads: int = 1, **kw) -> None:
+                 threads: int = 1, yaw_from: str | None = "thm", **kw) -> None:
         self.model_path, self.spec = read_sidecar(model)
         self.session = _session(self.model_path, int(threads))
         names = [i.name for i in self.session.get_inputs()]
@@ -350,6 +353,9 @@ class TmaEstimator(Estimator):
         self.hypotheses = Hypotheses(self.spec.get("hypotheses", {}))
         self.buffer = SlotBuffer(int(self.spec["slots"]), self.spec["views"], self.hypotheses.names)
         self.uses_ego = bool(self.spec["ego"])
+        if yaw_from is not None and yaw_from not in self.hypotheses.names:
+            yaw_from = None  # a model without that hypothesis answers its own yaw
+        self.yaw_from = yaw_from
         self.max_age = max_age
         self.confidence_scale = float(confidence_scale)
         super().__init__(**kw)
@@ -382,7 +388,14 @@ class TmaEstimator(Estimator):
         self._hyp_estimates = self.hypotheses.update(observations, time, self.moving)
         self._step_meas, self._net_yaw = [], None
         est = super().update(observations, time)
-        if est.position is not None and self._net_yaw is not None:
+        if est.position is None:
+            return est
+        held = None
+        if self.yaw_from is not None:
+            held = self._hyp_estimates[self.hypotheses.names.index(self.yaw_from)]
+        if held is not None and held.valid and held.yaw is not None:
+            est.yaw, est.yaw_std = held.yaw, held.yaw_std
+        elif self._net_yaw is not None:
             est.yaw = self._net_yaw
             est.yaw_std = self._yaw_std
         return est

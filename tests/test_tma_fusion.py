@@ -279,3 +279,23 @@ def _row(features, all_features):
     """Indices of ``features``' rows in ``all_features`` (for a stand-in network)."""
     flat = all_features.reshape(len(all_features), -1)
     return torch.stack([torch.nonzero((flat == f.reshape(1, -1)).all(dim=1))[0, 0] for f in features])
+
+
+def test_the_estimate_takes_the_thm_hypothesis_s_yaw_while_it_has_one(tmp_path):
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    from perception import PoseMeasurement, make_estimator
+
+    hyp = {"thm": {"inertia": 30.0}}
+    net = _net(0, TmaFusionConfig(slots=4, d_model=16, heads=2, layers=1, hypotheses=hyp))
+    path = export_onnx(net, tmp_path / "m.onnx")
+    tma, thm, own = make_estimator("tma", model=path), make_estimator("thm", inertia=30.0), \
+        make_estimator("tma", model=path, yaw_from=None)
+    for t in range(4):
+        m = PoseMeasurement(np.array([1.0, 0.1, 0.5]), 0.3 + 0.01 * t, np.eye(4) * 1e-4, 0.002, 0.8, True, 100,
+                            "wrist", 0.16 * t, "none")
+        for est in (tma, own):
+            est.set_ego(np.eye(4))
+        a, b, c = tma.update([None, m], 0.16 * t), thm.update([None, m], 0.16 * t), own.update([None, m], 0.16 * t)
+    assert a.yaw == pytest.approx(b.yaw) and a.yaw_std == pytest.approx(b.yaw_std)
+    assert c.yaw == pytest.approx(own._net_yaw) and np.allclose(a.position, c.position)
