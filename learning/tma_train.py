@@ -229,26 +229,21 @@ def _predict(model, samples: dict, batch: int = 1024) -> np.ndarray:
     return torch.cat(out).numpy() if out else np.zeros((0, 3), np.float32)
 
 
-def _world(offset: np.ndarray, samples: dict) -> np.ndarray:
-    c, s = np.cos(samples["frame_yaw"]), np.sin(samples["frame_yaw"])
-    return np.stack([samples["anchor"][:, 0] + c * offset[:, 0] - s * offset[:, 1],
-                     samples["anchor"][:, 1] + s * offset[:, 0] + c * offset[:, 1]], axis=1)
-
-
-def _step_error(offset: np.ndarray, samples: dict) -> np.ndarray:
+def _step_error(offset: np.ndarray, samples: dict, valid: np.ndarray | None = None) -> np.ndarray:
     """[m] per sample, how far the estimate's move from the step before is from the truth's
-    (NaN where the sample has no step before, or the estimate none)."""
-    w, t = _world(offset, samples), _world(samples["target_position"], samples)
+    (NaN where the sample has no step before, or ``valid`` is False at either step)."""
+    def world(o):
+        return _world_xy(torch.from_numpy(np.asarray(o, np.float32)), torch.from_numpy(samples["anchor"]),
+                         torch.from_numpy(samples["frame_yaw"])).numpy()
+
+    w, t = world(offset), world(samples["target_position"])
     prev = samples["prev"]
     out = np.full(len(prev), np.nan)
     has = prev >= 0
+    if valid is not None:
+        has[has] = valid[has] & valid[prev[has]]
     out[has] = np.linalg.norm((w[has] - w[prev[has]]) - (t[has] - t[prev[has]]), axis=1)
     return out
-
-
-def _predict_errors(model, samples: dict, batch: int = 1024) -> np.ndarray:
-    """Horizontal position error [m] of the network on every sample."""
-    return np.linalg.norm(_predict(model, samples, batch)[:, :2] - samples["target_position"][:, :2], axis=1)
 
 
 def condition_table(model, samples: dict, estimator: str = "recording") -> list[dict]:
@@ -267,11 +262,7 @@ def condition_table(model, samples: dict, estimator: str = "recording") -> list[
             err = np.linalg.norm(samples["features"][:, tok, 0:2] - samples["target_position"][:, :2], axis=1)
             has = samples["mask"][:, tok] > 0.5
             others[name] = np.where(has, err, np.nan)
-            step = _step_error(samples["features"][:, tok, 0:3], samples)
-            step[~has] = np.nan
-            step[samples["prev"] >= 0] = np.where(has[samples["prev"][samples["prev"] >= 0]],
-                                                  step[samples["prev"] >= 0], np.nan)
-            steps[name] = step
+            steps[name] = _step_error(samples["features"][:, tok, 0:3], samples, has)
     else:
         others[estimator] = samples["est_error"]
     newest = np.linalg.norm(samples["target_position"][:, :2], axis=1)
@@ -407,8 +398,7 @@ def _split(seqs_list, val_fraction: float, seed: int):
 
 
 def _concat(parts: list[dict]) -> dict:
-    out, offset = {}, 0
-    prev = []
+    offset, prev = 0, []
     for p in parts:  # the previous-sample indices point into their own part
         prev.append(np.where(p["prev"] >= 0, p["prev"] + offset, -1))
         offset += len(p["prev"])

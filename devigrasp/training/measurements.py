@@ -222,8 +222,8 @@ def record_measurements(grid: MeasurementGrid, out=None, progress=None, workers:
             progress(k, len(runs), runs[result[0]], result[4])
 
     if workers == 1:
-        for k, i in enumerate(range(len(runs))):
-            finished(_record_run(grid, i), k)
+        for i in range(len(runs)):
+            finished(_record_run(grid, i), i)
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
