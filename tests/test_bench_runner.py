@@ -102,6 +102,22 @@ def test_an_archived_folder_s_gzipped_records_are_read(tmp_path):
     assert read_records(out) == records
 
 
+def test_an_archived_folder_resumes_from_its_gzipped_records(tmp_path):
+    import gzip
+
+    out = tmp_path / "run"
+    half = config(episodes=1)
+    run_bench(half, out, quiet=True)
+    path = out / "episodes.jsonl"
+    first = path.read_bytes()
+    (out / "episodes.jsonl.gz").write_bytes(gzip.compress(first))
+    path.unlink()
+    outcome = run_bench(config(), out, quiet=True)
+    assert outcome.skipped == len(first.splitlines()) and outcome.ran == outcome.planned - outcome.skipped
+    assert not (out / "episodes.jsonl.gz").exists()
+    assert path.read_bytes().startswith(first)
+
+
 def test_serial_run_resume_and_summary(tmp_path):
     out = tmp_path / "run"
     outcome = run_bench(config(), out, quiet=True)

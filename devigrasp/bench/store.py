@@ -7,6 +7,8 @@ written twice, and ``run.json`` holding the settings that produced it.
   truncates that torn tail; reading ignores it.
 - A key already in the file is never appended again; a reader that meets a duplicate
   (written by hand, say) keeps the first.
+- An archived folder holds ``episodes.jsonl.gz`` alone; opening the store for writing unpacks
+  it in place (as ``gunzip`` would), so a rerun resumes it.
 - One writer at a time: ``ResultStore`` holds an exclusive ``flock`` on ``DIR/.lock`` (released
   by the kernel when its process dies, however it dies).
 - ``run.json``: the settings episodes depend on beyond their key (episode function,
@@ -87,6 +89,9 @@ class ResultStore:
         self.path = self.out / EPISODES_FILE
         self._lock = _acquire_lock(self.out / LOCK_FILE)
         try:
+            packed = self.path.with_name(self.path.name + ".gz")
+            if not self.path.exists() and packed.exists():
+                _unpack(packed, self.path)
             data = self.path.read_bytes() if self.path.exists() else b""
             records, end = _scan(data, self.path)
             self._file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
@@ -127,6 +132,16 @@ class ResultStore:
     def __exit__(self, *exc) -> None:
         self.close()
 
+
+
+def _unpack(packed: Path, path: Path) -> None:
+    """Replace ``packed`` by its decompressed copy ``path``, never leaving neither."""
+    import gzip  # noqa: PLC0415
+
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(gzip.decompress(packed.read_bytes()))
+    os.replace(tmp, path)
+    packed.unlink()
 
 
 def _acquire_lock(path: Path):
