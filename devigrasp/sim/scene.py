@@ -396,8 +396,10 @@ class World:
 
         target_offset: a world displacement (3,) [m]: the view shows the object moved by it
         (the localisation jitter of DESIGN §5), and the table moved up or down with it, so
-        that a lower target does not sink into the table top and vanish. Both are put back
-        exactly where they were before anything is simulated: the physics never sees the move.
+        that a lower target does not sink into the table top and vanish. Both are put back,
+        pose and velocity, before anything is simulated, but a move of centimetres still
+        reaches the contact solver: the same episode runs differently at a jittered level and
+        at ``none``, even for a policy that reads no view.
         """
         target = self.object.body_id if self.object is not None else None
         if target is None or target_offset is None or not np.any(target_offset):
