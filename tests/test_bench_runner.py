@@ -467,6 +467,24 @@ def test_results_recorded_under_the_old_episode_function_path_still_resume(tmp_p
     assert info["fixed"]["episode_fn"] == DEFAULT_EPISODE_FN
 
 
+def test_a_folder_recorded_in_another_checkout_accepts_the_same_shipped_checkpoint(tmp_path):
+    """run.json names a shipped checkpoint by its place in the tree, so a committed results
+    folder resumes in a clone at another path; a different checkpoint is still refused."""
+    from devigrasp.bench.checkpoints import MODELS_DIR
+    from devigrasp.bench.store import update_run_json
+
+    name = sorted(p.name for p in MODELS_DIR.glob("*.pt"))[0]
+    elsewhere = f"/some/other/clone/assets/models/{name}"
+    (tmp_path / "run.json").write_text(json.dumps({"fixed": {"max_steps": 150, "checkpoint[teacher]": elsewhere},
+                                                   "runs": []}))
+    info = update_run_json(tmp_path, {"max_steps": 150, "checkpoint[teacher]": str(MODELS_DIR / name)}, {})
+    assert info["fixed"]["checkpoint[teacher]"] == f"assets/models/{name}"
+    mine = tmp_path / name
+    mine.write_bytes(b"not the shipped one")
+    with pytest.raises(BenchConfigError, match="checkpoint"):
+        update_run_json(tmp_path, {"max_steps": 150, "checkpoint[teacher]": str(mine)}, {})
+
+
 def test_custom_levels_are_validated_and_named_canonically():
     cfg = config(levels="jitter=0.04,clip=0.07; difficult,jitter=0,clip=0;depth=0.3,dropout=0.35,occ_p=0.3,occ_s=0.5,jitter=0.04,clip=0.07")
     assert cfg.levels == ("depth=0,dropout=0,occ_p=0,occ_s=0,jitter=0.04,clip=0.07",

@@ -161,6 +161,22 @@ def _acquire_lock(path: Path):
 # ---------------------------------------------------------------------------------- run.json
 
 
+def _portable(key: str, value: Any) -> Any:
+    """A shipped checkpoint's path as ``assets/models/NAME``, wherever the checkout lies, so a
+    results folder committed in one clone resumes in another; any other value as it is."""
+    if not key.startswith("checkpoint[") or not isinstance(value, str):
+        return value
+    from .checkpoints import MODELS_DIR  # noqa: PLC0415 - it imports the simulator's paths
+
+    path = Path(value)
+    shipped = MODELS_DIR / path.name
+    if path.exists():
+        is_shipped = path.resolve() == shipped.resolve()
+    else:  # recorded in another checkout: known by its place in the tree
+        is_shipped = path.parts[-3:-1] == ("assets", "models") and shipped.is_file()
+    return f"assets/models/{path.name}" if is_shipped else value
+
+
 def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapping[str, Any]) -> dict[str, Any]:
     """Check ``fixed`` against the folder's ``run.json`` and record this run; returns the file's content.
 
@@ -169,7 +185,8 @@ def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapp
     """
     path = Path(out) / RUN_FILE
     info: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"fixed": dict(fixed), "runs": []}
-    old = info.get("fixed", {})
+    old = {k: _portable(k, v) for k, v in info.get("fixed", {}).items()}
+    fixed = {k: _portable(k, v) for k, v in fixed.items()}
     if "episode_fn" in old:  # a folder that recorded the function under its old path
         old["episode_fn"] = episode_fn_path(old["episode_fn"])
     diff = {k: (old.get(k), v) for k, v in fixed.items() if k in old and old[k] != v}
