@@ -52,7 +52,7 @@ def test_quick_is_the_same_cells_at_two_episodes_and_one_seed():
     paper = suite_configs("paper", learned=True, episode_fn="bench_fakes:fake_episode")
     quick = suite_configs("quick", learned=True, episode_fn="bench_fakes:fake_episode")
     assert [set(g.cells()) for g, _ in paper] == [set(g.cells()) for g, _ in quick]
-    assert {(c.episodes, c.seeds) for _, c in paper} == {(10, (0, 1, 2))}
+    assert {(c.episodes, c.seeds) for _, c in paper} == {(10, (160, 161, 162))}
     assert {(c.episodes, c.seeds) for _, c in quick} == {(2, (0,))}
     # each group's config is the grid of its cells, learned policies on their shipped checkpoints
     for group, config in quick:

@@ -78,7 +78,7 @@ def _bench_add(parser: argparse.ArgumentParser) -> None:
                    help=f"the episode function (default {DEFAULT_EPISODE_FN})")
     g.add_argument("--suite", choices=("paper", "quick"),
                    help="every cell of the paper's tables instead of a grid given by --policy, --level, --terrain, "
-                        "--objects and --motion (paper: 10 episodes × seeds 0,1,2 a cell; quick: 2 × seed 0; "
+                        "--objects and --motion (paper: 10 episodes × seeds 160,161,162 a cell; quick: 2 × seed 0; "
                         "devigrasp.bench.suite); the report adds tables.tex")
     parser.set_defaults(grid_defaults={k: parser.get_default(k) for k in GRID_FLAGS})
     o = parser.add_argument_group("output and execution")

@@ -55,8 +55,9 @@ class Suite:
     seeds: tuple[int, ...]
 
 
-SUITES = {"paper": Suite(episodes=10, seeds=(0, 1, 2)), "quick": Suite(episodes=2, seeds=(0,))}
-"""The suites: the same cells; ``paper`` at 30 episodes a cell, ``quick`` at 2."""
+SUITES = {"paper": Suite(episodes=10, seeds=(160, 161, 162)), "quick": Suite(episodes=2, seeds=(0,))}
+"""The suites: the same cells; ``paper`` at 30 episodes a cell on the seeds of the run in
+``docs/results/paper/`` (no tuning and no checkpoint choice used them), ``quick`` at 2."""
 
 
 @dataclass(frozen=True)
