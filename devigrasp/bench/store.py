@@ -30,6 +30,7 @@ from typing import Any
 from .spec import BenchConfigError, BenchError, episode_fn_path
 
 EPISODES_FILE = "episodes.jsonl"
+PACKED_FILE = EPISODES_FILE + ".gz"
 RUN_FILE = "run.json"
 LOCK_FILE = ".lock"
 
@@ -66,7 +67,7 @@ def read_records(out: str | os.PathLike) -> list[dict[str, Any]]:
     """The finished episodes in ``out/episodes.jsonl`` (a torn last line ignored), or in
     ``out/episodes.jsonl.gz`` where only that is (an archived results folder)."""
     path = Path(out) / EPISODES_FILE
-    packed = path.with_name(path.name + ".gz")
+    packed = Path(out) / PACKED_FILE
     if not path.exists() and packed.exists():
         import gzip
 
@@ -89,7 +90,7 @@ class ResultStore:
         self.path = self.out / EPISODES_FILE
         self._lock = _acquire_lock(self.out / LOCK_FILE)
         try:
-            packed = self.path.with_name(self.path.name + ".gz")
+            packed = self.out / PACKED_FILE
             if not self.path.exists() and packed.exists():
                 _unpack(packed, self.path)
             data = self.path.read_bytes() if self.path.exists() else b""
@@ -135,7 +136,7 @@ class ResultStore:
 
 
 def _unpack(packed: Path, path: Path) -> None:
-    """Replace ``packed`` by its decompressed copy ``path``, never leaving neither."""
+    """Replace ``packed`` by its decompressed copy ``path``; a crash leaves one of the two whole."""
     import gzip  # noqa: PLC0415
 
     tmp = path.with_name(path.name + ".tmp")
@@ -161,9 +162,12 @@ def _acquire_lock(path: Path):
 # ---------------------------------------------------------------------------------- run.json
 
 
-def _portable(key: str, value: Any) -> Any:
-    """A shipped checkpoint's path as ``assets/models/NAME``, wherever the checkout lies, so a
-    results folder committed in one clone resumes in another; any other value as it is."""
+def _canonical(key: str, value: Any) -> Any:
+    """A fixed setting in the form run.json compares: a renamed episode function under its
+    current path, a shipped checkpoint as ``assets/models/NAME`` wherever the checkout lies
+    (so a results folder committed in one clone resumes in another); else as it is."""
+    if key == "episode_fn":
+        return episode_fn_path(value)
     if not key.startswith("checkpoint[") or not isinstance(value, str):
         return value
     from .checkpoints import MODELS_DIR  # noqa: PLC0415 - it imports the simulator's paths
@@ -185,10 +189,8 @@ def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapp
     """
     path = Path(out) / RUN_FILE
     info: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"fixed": dict(fixed), "runs": []}
-    old = {k: _portable(k, v) for k, v in info.get("fixed", {}).items()}
-    fixed = {k: _portable(k, v) for k, v in fixed.items()}
-    if "episode_fn" in old:  # a folder that recorded the function under its old path
-        old["episode_fn"] = episode_fn_path(old["episode_fn"])
+    old = {k: _canonical(k, v) for k, v in info.get("fixed", {}).items()}
+    fixed = {k: _canonical(k, v) for k, v in fixed.items()}
     diff = {k: (old.get(k), v) for k, v in fixed.items() if k in old and old[k] != v}
     if diff:
         what = "; ".join(f"{k}: folder has {a!r}, this run asks {b!r}" for k, (a, b) in diff.items())
