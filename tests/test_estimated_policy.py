@@ -135,3 +135,15 @@ def test_bench_names_and_default_checkpoint():
     if default_checkpoint("teacher") is not None:
         cfg = BenchConfig(policies="teacher-thm", levels="difficult", episode_fn="bench_fakes:fake_episode")
         assert cfg.checkpoints == {"teacher-thm": str(default_checkpoint("teacher").resolve())}
+
+
+def test_the_bench_s_names_agree_with_the_policies_estimators():
+    """``bench.spec`` holds the estimator names without importing the simulator; they must be
+    the classical policy's and the estimated-pose wrapper's own, so a new estimator is added to
+    both or the bench names a policy it cannot build."""
+    from devigrasp.bench import spec
+    from devigrasp.policies import estimated
+    from devigrasp.policies.classical import CLASSICAL_ESTIMATORS
+
+    assert spec.CLASSICAL_POLICIES == CLASSICAL_ESTIMATORS
+    assert spec.ESTIMATED_TEACHER_ESTIMATORS == estimated.ESTIMATED_TEACHER_ESTIMATORS
