@@ -48,9 +48,9 @@ def test_terrain_table_groups_each_policy_with_multirow_and_leaves_one_terrain_p
     terrains = text.split(r"\label{tab:levels-rough-seen}")[1].split(r"\label{tab:terrains-hard-seen}")[0]
     assert r"\begin{tabular}{@{}llcccc@{}}" in terrains
     assert r"\multirow{2}{*}{raw} & Flat & 108.3 & 79.7 & 0.372 & 30.0 {\scriptsize [17--48]} \\" in terrains
-    assert r" & R. Flat & 130.6 & 81.6 & 0.311 & 10.0 {\scriptsize [3--26]} \\" in terrains
+    assert r" & Rough & 130.6 & 81.6 & 0.311 & 10.0 {\scriptsize [3--26]} \\" in terrains
     assert ("\\midrule\n\\multirow{2}{*}{thm} & Flat & \\textbf{88.1} & -- & \\textbf{0.287} & 50.0 {\\scriptsize [33--67]} \\\\\n"
-            " & R. Flat & 92.1 & \\textbf{64.1} & 0.290 & \\textbf{60.0} {\\scriptsize [42--75]} \\\\\n\\bottomrule") in terrains
+            " & Rough & 92.1 & \\textbf{64.1} & 0.290 & \\textbf{60.0} {\\scriptsize [42--75]} \\\\\n\\bottomrule") in terrains
     assert "student" not in terrains  # run on flat only
 
 
@@ -117,3 +117,13 @@ def test_moving_table_cells_get_the_papers_table_5():
             " & dq2 & 40.0 {\\scriptsize [25--58]} & 30.0 & 75.0 \\\\\n\\midrule\n"
             "oracle & dq1 & \\textbf{90.0} {\\scriptsize [74--97]} & \\textbf{86.7} & \\textbf{60.0} \\\\") in table5
     assert r"\label{tab:motions" not in render_latex(ROWS)                 # no moving cell, no Table 5
+
+
+def test_a_cell_that_lifted_nothing_is_bold_in_no_step_or_smoothness_column():
+    """A fall ends an episode early and a stand-still moves smoothly: SR 0 wins no AES or AS-L1."""
+    rows = [row("thm", "hard", 50.0, 120.0, 110.0, 0.600), row("student", "hard", 0.0, 20.6, None, 0.189),
+            row("raw", "hard", 10.0, 140.0, 115.0, 0.700)]
+    table = render_table(rows)
+    assert "| student | 20.6 | – | 0.189 | 0.0 [0–11] |" in table
+    assert "| thm | **120.0** | **110.0** | **0.600** | **50.0** [33–67] |" in table
+    assert r"student & 20.6 & -- & 0.189 & 0.0 {\scriptsize [0--11]} \\" in render_latex(rows)

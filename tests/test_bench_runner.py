@@ -365,7 +365,7 @@ def test_cli_bench_then_report(tmp_path, capsys):
     assert rc == 0
     text = capsys.readouterr().out
     assert "| Policy | Easy AES ↓ | Easy ASTS ↓ | Easy AS-L1 ↓ | Easy SR (%) ↑ | Difficult AES ↓" in text
-    assert "## Terrains — level difficult, objects unseen" in text and "R. Flat" in text
+    assert "## Terrains — level difficult, objects unseen" in text and "| Rough |" in text
     records = read_records(out)
     videos = [r["video_path"] for r in records if r["video_path"]]
     assert len(videos) == 8 and all(r["index"] == 0 for r in records if r["video_path"])

@@ -56,7 +56,7 @@ ABLATION_ROWS = {
 ``student-<variant>`` name (``learning.student``); ``ga`` is the pointer head's grasp attention.
 Other student names (``student``: whatever its checkpoint holds) follow, named as run."""
 
-_TERRAIN_NAMES = {"flat": "Flat", "rough": "R. Flat", "slope": "Slope", "stairs": "Stairs"}
+_TERRAIN_NAMES = {"flat": "Flat", "rough": "Rough", "slope": "Slope", "stairs": "Stairs"}
 
 
 def _orders(out: Path, records: Sequence[Mapping[str, Any]]) -> dict[str, list[str]]:
@@ -81,15 +81,17 @@ _HEAD = {"AES": "AES ↓", "ASTS": "ASTS ↓", "AS_L1": "AS-L1 ↓", "SR": "SR (
 
 
 def _bold_best(cells: list[list[float | None]], metrics: Sequence[tuple[str, int, Any]],
-               bold: Callable[[str], str] = lambda s: f"**{s}**") -> list[list[str]]:
+               bold: Callable[[str], str] = lambda s: f"**{s}**",
+               ranked: list[list[float | None]] | None = None) -> list[list[str]]:
     """Format a column-major block of values, best of each column in ``bold`` (all of a tie
-    for best; none where the column holds one value only)."""
+    for best; none where the column holds one value only). ``ranked``, of the same shape,
+    holds the values that compete for best (``None``: out of the running); ``cells`` by default."""
     out = [[_fmt(v, d) for v in col] for col, (_, d, _) in zip(cells, metrics)]
-    for j, (col, (_, d, best)) in enumerate(zip(cells, metrics)):
+    for j, (shown, col, (_, d, best)) in enumerate(zip(cells, ranked or cells, metrics)):
         values = [v for v in col if v is not None]
-        if len({_fmt(v, d) for v in values}) > 1:
+        if values and len({_fmt(v, d) for v in shown if v is not None}) > 1:
             top = _fmt(best(values), d)
-            out[j] = [bold(s) if s == top else s for s in out[j]]
+            out[j] = [bold(s) if s == top and v is not None else s for s, v in zip(out[j], col)]
     return out
 
 
@@ -104,8 +106,13 @@ def _cells(rows: list[list[Mapping[str, Any] | None]], metrics: Sequence[tuple[s
            bold: Callable[[str], str] = lambda s: f"**{s}**",
            interval: Callable[[Mapping[str, Any] | None], str] = _interval) -> list[list[str]]:
     """``_bold_best`` of the metrics of column-major summary rows (``None``: no such cell),
-    each SR followed by its ``interval``."""
-    out = _bold_best([[(r or {}).get(m) for r in col] for col, (m, _, _) in zip(rows, metrics)], metrics, bold)
+    each SR followed by its ``interval``; a cell with SR 0 is bold in no other column."""
+    values = [[(r or {}).get(m) for r in col] for col, (m, _, _) in zip(rows, metrics)]
+    # a cell that lifted nothing (a fall ends early, a stand-still moves smoothly) is no best of
+    # the step or smoothness columns
+    ranked = [[v if m == "SR" or not r or r.get("SR") is None or r["SR"] > 0 else None
+               for v, r in zip(vcol, col)] for vcol, col, (m, _, _) in zip(values, rows, metrics)]
+    out = _bold_best(values, metrics, bold, ranked)
     for j, (col, (m, _, _)) in enumerate(zip(rows, metrics)):
         if m == "SR":
             out[j] = [s + interval(r) if r and r.get("SR") is not None else s for s, r in zip(out[j], col)]
@@ -184,7 +191,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     """``table.md`` from summary rows (see the module docstring for its sections)."""
     lines = ["# DeViGrasp-Bench results", "",
              "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
-             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold.", ""]
+             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold; a cell with SR 0 "
+             "is bold in no other column (a fall ends early, a stand-still moves smoothly).", ""]
     by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows
           if r.get("motion", "static") == "static"}  # the moving cells have a section of their own
     for b in table_blocks(rows):

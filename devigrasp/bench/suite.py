@@ -40,7 +40,7 @@ HARD_LEVEL = "difficult"
 """The level of the paper's ablation, terrain and unseen-object studies."""
 
 TERRAINS = ("rough", "slope", "stairs")
-"""Table 4's terrains beside flat ground (the paper's R. Flat, R. Slope, R. Stairs)."""
+"""Table 4's terrains beside flat ground (the paper's R. Flat, R. Slope, R. Stairs; shown as Rough, Slope, Stairs)."""
 
 MOTIONS = ("dq1", "dq2")
 MOTION_LEVELS = ("none", "difficult")
