@@ -161,6 +161,25 @@ def test_report_paired_section(tmp_path):
         render_paired(records, "oracle", ["student", "thm"])
 
 
+def test_paired_and_phase_sections_keep_each_motion_apart():
+    """A moving table's episodes are their own cells: the static section pairs the static
+    episodes only, and the moving ones get a section and a phase row of their own."""
+    from devigrasp.bench.report import render_paired, render_phases
+
+    static = [ep("tma", 0, i, True, 100) for i in range(3)] + [ep("thm", 0, i, i == 0, 110) for i in range(3)]
+    moving = [dict(ep("tma", 0, i, False, 150), motion="dq1") for i in range(2)]
+    moving += [dict(ep("thm", 0, i, True, 120), motion="dq1") for i in range(2)]
+    for r in static + moving:
+        r["phase_steps"] = {"approach": 20 if r.get("motion", "static") == "static" else 60}
+    text = render_paired(static + moving, "thm", ["tma", "thm"])
+    static_part, moving_part = text.split("## Paired against thm — level difficult, terrain flat, objects seen, motion dq1")
+    assert "| tma | 3 | 100.0 [44–100] | 33.3 [6–79] | 2 | 0 |" in static_part
+    assert "| tma | 2 | 0.0 [0–66] | 100.0 [34–100] | 0 | 2 |" in moving_part
+    rows = [ln.split("|")[1:7] for ln in render_phases(static + moving, ["tma", "thm"]).splitlines() if ln.startswith("| tma")]
+    assert [[c.strip() for c in r] for r in rows] == [["tma", "difficult", "flat", "seen", "static", "20"],
+                                                        ["tma", "difficult", "flat", "seen", "dq1", "60"]]
+
+
 # ------------------------------------------------------------------------------- pose error
 
 

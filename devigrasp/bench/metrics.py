@@ -159,7 +159,7 @@ def summarize(records: Iterable[Mapping[str, Any]], order: Mapping[str, Sequence
 
 
 def cell_errors(records: Iterable[Mapping[str, Any]]) -> dict[tuple, int]:
-    """Errored episodes per (policy, level, terrain, objects) cell, cells with none left out."""
+    """Errored episodes per (policy, level, terrain, objects, motion) cell, cells with none left out."""
     out: dict[tuple, int] = {}
     for r in records:
         if r.get("error"):

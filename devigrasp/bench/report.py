@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .metrics import CELL_FIELDS, POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, group, paired, summarize
+from .metrics import CELL_FIELDS, POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, field_value, group, paired, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
 from .videos import failure_videos
@@ -217,7 +217,8 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     if errors:
         lines += ["## Errored episodes", "",
                   "Counted as failures in SR, left out of AES and AS-L1 (see episodes.jsonl, `extra.message`).", ""]
-        lines += [f"- {cell[0]} / {cell[1]} / {cell[2]} / {objects_label(cell[3])}: {n}" for cell, n in errors.items()]
+        lines += [f"- {cell[0]} / {cell[1]} / {cell[2]} / {objects_label(cell[3])}"
+                  + "".join(f" / {m}" for m in cell[4:] if m != "static") + f": {n}" for cell, n in errors.items()]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 
@@ -344,23 +345,26 @@ def render_phases(records: Sequence[Mapping[str, Any]], policies: Sequence[str])
     for r in records:
         ph = r.get("phase_steps")
         if ph and not r.get("error"):
-            cells.setdefault((r["policy"], r["level"], r["terrain"], r["objects"]), []).append(ph)
+            cells.setdefault(tuple(field_value(r, f) for f in CELL_FIELDS), []).append(ph)
     if not cells:
         return ""
     seen = {k for phs in cells.values() for ph in phs for k in ph}
     names = [n for n in _PHASE_ORDER if n in seen] + sorted(seen - set(_PHASE_ORDER))
     rank = {p: i for i, p in enumerate(policies)}
-    keys = sorted(cells, key=lambda k: (k[2], k[3], rank.get(k[0], len(rank)), k[1]))
+    keys = sorted(cells, key=lambda k: (k[4] != "static", k[4], k[2], k[3], rank.get(k[0], len(rank)), k[1]))
+    moving = any(k[4] != "static" for k in keys)
     lines = ["## Steps per phase", "",
              "Median over a cell's episodes of the high-level steps spent in each phase of the policy.", ""]
-    rows = [[p, lvl, t, objects_label(o)] + [_fmt(float(np.median([ph.get(n, 0) for ph in cells[(p, lvl, t, o)]])), 0)
-                                              for n in names] for p, lvl, t, o in keys]
-    return "\n".join(lines + _md_table(["Policy", "Level", "Terrain", "Objects"] + names, rows)) + "\n"
+    rows = [[p, lvl, t, objects_label(o)] + ([m] if moving else [])
+            + [_fmt(float(np.median([ph.get(n, 0) for ph in cells[(p, lvl, t, o, m)]])), 0) for n in names]
+            for p, lvl, t, o, m in keys]
+    header = ["Policy", "Level", "Terrain", "Objects"] + (["Motion"] if moving else []) + names
+    return "\n".join(lines + _md_table(header, rows)) + "\n"
 
 
 def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies: Sequence[str]) -> str:
     """The paired section of ``table.md``: each of ``policies`` against ``baseline`` on the
-    episodes both ran, per (level, terrain, objects); a policy that shares no episode with
+    episodes both ran, per (level, terrain, objects, motion); a policy that shares no episode with
     ``baseline`` in a cell gets no row there. Raises ``ValueError`` naming the policies
     present where ``baseline`` ran nowhere."""
     present = list(dict.fromkeys(r["policy"] for r in records))
@@ -368,13 +372,14 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
         raise ValueError(f"--paired {baseline}: no episode of that policy here; policies present: "
                          f"{', '.join(present)}")
     lines = []
-    for cell, recs in group(records, ("level", "terrain", "objects")).items():
+    for cell, recs in group(records, ("level", "terrain", "objects", "motion")).items():
         rows = [paired(recs, p, baseline) for p in policies if p != baseline]
         rows = [r for r in rows if r["episodes"]]
         if not rows:
             continue
-        level, terrain, objects = cell
-        lines += [f"## Paired against {baseline} — level {level}, terrain {terrain}, objects {objects_label(objects)}",
+        level, terrain, objects, motion = cell
+        where = f", motion {motion}" if motion != "static" else ""
+        lines += [f"## Paired against {baseline} — level {level}, terrain {terrain}, objects {objects_label(objects)}{where}",
                   "", "On the episodes both ran (the same seeds and indices meet the same draws). Won: the "
                   f"policy succeeds where {baseline} fails; lost: the reverse; p: exact two-sided sign test "
                   "of won against lost. Speed on the episodes both succeed in: median steps, and in how "
