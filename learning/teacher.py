@@ -59,7 +59,7 @@ toward a pose ``[p, r₆] = π_F([φ_o(f_o), s, e, ξ, z_g])`` in the arm-base f
 rotation columns, Gram–Schmidt), trained with MSE on the expert's target pose of every step
 (``ptr_free``). The direct head integrates its own increments: while walking to the table its
 small rotation errors accumulated into the goal until the arm faulted or hit the table. No
-gain has been measured (``docs/results/learning-design-notes.md``).
+gain has been measured (``docs/results/archive/learning-design-notes.md``).
 
 ``pooling="mean"`` is the ablation without grasp attention: α uniform over the valid
 candidates (the same projections and head, no state conditioning). A separate critic MLP on

@@ -337,7 +337,7 @@ class TmaEstimator(Estimator):
         threads: ONNX Runtime intra-op threads (1: one core).
         yaw_from: the hypothesis whose yaw the estimate takes while it has one (None, or a
             model without it: the network's yaw head, its weaker output,
-            ``docs/results/tma-fusion``).
+            ``docs/results/archive/tma-fusion``).
     """
 
     name = "tma"

@@ -378,8 +378,8 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
         if not rows:
             continue
         level, terrain, objects, motion = cell
-        where = f", motion {motion}" if motion != "static" else ""
-        lines += [f"## Paired against {baseline} — level {level}, terrain {terrain}, objects {objects_label(objects)}{where}",
+        where = f"terrain {terrain}, objects {objects_label(objects)}" + (f", motion {motion}" if motion != "static" else "")
+        lines += [f"## Paired against {baseline} — level {level}, {where}",
                   "", "On the episodes both ran (the same seeds and indices meet the same draws). Won: the "
                   f"policy succeeds where {baseline} fails; lost: the reverse; p: exact two-sided sign test "
                   "of won against lost. Speed on the episodes both succeed in: median steps, and in how "

@@ -20,7 +20,7 @@ a ``category``) pinched ``width`` wide. ``GraspProfile.grasp_point_pose`` turns 
 pinch frame into the ``grasp_point`` (end-effector) pose that realises it with this profile.
 
 The values are in ``PROFILES``, measured in the fixed-base grasp lab (``python -m
-devigrasp.grasps.lab``; the trials behind them: ``docs/results/grasp-and-world-defaults.md``).
+devigrasp.grasps.lab``; the trials behind them: ``docs/results/archive/grasp-and-world-defaults.md``).
 """
 
 from __future__ import annotations
@@ -205,7 +205,7 @@ PROFILES: dict[str, GraspProfile] = {
         # a pinch on the head's or the brush's top edge slips
     ),
 }
-"""Per category, as measured in the grasp lab (``docs/results/grasp-and-world-defaults.md``)."""
+"""Per category, as measured in the grasp lab (``docs/results/archive/grasp-and-world-defaults.md``)."""
 
 
 def profile_for(spec, width: float) -> GraspProfile:

@@ -89,7 +89,7 @@ class WorldConfig:
     """Cheaper contact: no rolling friction on the jaws and the object (two solver rows fewer per
     contact point; spinning friction stays), and contact points kept within
     ``LEAN_CONTACT_BREAKING`` instead of PyBullet's 20 mm. Off: a candidate for a paired benchmark
-    (docs/results/contact-cost), not a tested default."""
+    (docs/results/archive/contact-cost), not a tested default."""
 
     def __post_init__(self):
         if not isinstance(self.terrain, TerrainConfig):

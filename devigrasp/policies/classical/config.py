@@ -1,7 +1,7 @@
 """Settings of the classical grasp policy: its phases, estimators and ``ClassicalConfig``.
 
 Each value says what it is and the one reason it has that value; the measurements behind the
-values are in ``docs/results/classical-policy-tuning.md`` and the commit history.
+values are in ``docs/results/archive/classical-policy-tuning.md`` and the commit history.
 """
 
 from __future__ import annotations

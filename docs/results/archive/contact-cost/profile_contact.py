@@ -1,6 +1,6 @@
 """Per-phase cost of oracle episodes at level ``none``, and a cProfile of their contact phase.
 
-``python docs/results/contact-cost/profile_contact.py [--profile FILE] [--lean-contact]
+``python docs/results/archive/contact-cost/profile_contact.py [--profile FILE] [--lean-contact]
 [--episodes OBJ:SEED,…]`` prints one JSON line per episode: steps, success, a hash of the
 object's trajectory (equal hashes: bit-identical episodes) and, for the contact phase (the
 policy in ``close``, ``lift`` or ``hold``) and the rest, the mean step and its parts [ms].
