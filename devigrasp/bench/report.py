@@ -13,8 +13,9 @@ Writes, from ``DIR/episodes.jsonl``:
   complex-terrain layout (policy × terrain) for each level, of the policies run there on more
   than one terrain; its ablation layout for each level where two or more
   ``student``/``student-<variant>`` policies ran (rows in the paper's order, ``ABLATION_ROWS``).
-  Best value per column in bold (AES, ASTS and AS-L1 among the cells with SR above 0); each SR followed by its interval, ``70.0 [52–83]``. A
-  failure table (per cell: failed episodes, their reasons, links to the videos of the failures
+  Best value per column in bold (AES, ASTS and AS-L1 among the cells with SR above 0); each
+  SR followed by its interval, ``70.0 [52–83]``. A failure table (per cell: failed episodes,
+  their reasons, links to the videos of the failures
   ``devigrasp bench --video failures[:N]`` filmed, ``bench.videos``). With ``paired=BASELINE``, a last section compares every other
   policy with ``BASELINE`` episode by episode (``metrics.paired``: shared episodes, SR of each,
   episodes won and lost, the sign test's p, speed where both succeed), per (level, terrain,
