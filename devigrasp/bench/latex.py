@@ -15,7 +15,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from .report import _TERRAIN_NAMES, ABLATION_ROWS, METRICS, Block, _cells, _interval, table_blocks
+from .report import _TERRAIN_NAMES, ABLATION_ROWS, BEST_IN_BOLD, METRICS, Block, _cells, _interval, table_blocks
 from .spec import objects_label
 
 _HEAD = {"AES": r"\textbf{AES} $\downarrow$", "ASTS": r"\textbf{ASTS} $\downarrow$",
@@ -27,9 +27,6 @@ _SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": 
 def tex(text: str) -> str:
     """``text`` with LaTeX's special characters escaped (an en dash as ``--``)."""
     return "".join(_SPECIAL.get(c, c) for c in str(text))
-
-
-_BEST = "Best per column in bold (AES, ASTS and AS-L1 among the cells with SR above 0)."
 
 
 def _bold(s: str) -> str:
@@ -75,7 +72,7 @@ def _levels(b: Block, episodes: str) -> list[str]:
                   [_row([tex(p)] + cells) for (p,), cells in zip(b.keys, _body(b))],
                   f"Results under visual degradation, {where}. AES and ASTS in high-level steps, "
                   r"AS-L1 on normalized actions, SR in percent with its 95\,\% Wilson interval; pooled over "
-                  f"seeds ({episodes} episodes per cell). " + _BEST,
+                  f"seeds ({episodes} episodes per cell). " + BEST_IN_BOLD,
                   _label("levels", b.terrain, objects_label(b.objects)))
 
 
@@ -93,7 +90,7 @@ def _terrains(b: Block) -> list[str]:
     return _table("table", "2.3pt", "@{}llcccc@{}",
                   [_row([r"\textbf{Model}", r"\textbf{Terrain}"] + [_HEAD[m] for m, _, _ in METRICS])], lines,
                   f"Terrains under the {tex(b.level.capitalize())} visual degradation, "
-                  f"{tex(objects_label(b.objects))} objects. " + _BEST,
+                  f"{tex(objects_label(b.objects))} objects. " + BEST_IN_BOLD,
                   _label("terrains", b.level, objects_label(b.objects)))
 
 
@@ -101,7 +98,7 @@ def _ablation(b: Block) -> list[str]:
     return _table("table", "3pt", "@{}lcccc@{}", [_row([r"\textbf{Setting}"] + [_HEAD[m] for m, _, _ in METRICS])],
                   [_row([tex(ABLATION_ROWS.get(p, p))] + cells) for (p,), cells in zip(b.keys, _body(b))],
                   f"Ablation under the {tex(b.level.capitalize())} visual degradation, "
-                  f"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects. " + _BEST,
+                  f"{tex(b.terrain)} terrain, {tex(objects_label(b.objects))} objects. " + BEST_IN_BOLD,
                   _label("ablation", b.level, b.terrain, objects_label(b.objects)))
 
 

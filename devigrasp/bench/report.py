@@ -78,6 +78,8 @@ def _fmt(value: float | None, digits: int) -> str:
 
 METRICS = (("AES", 1, min), ("ASTS", 1, min), ("AS_L1", 3, min), ("SR", 1, max))
 """The paper's four columns per cell: key, decimals, and which of ``min``/``max`` is best."""
+BEST_IN_BOLD = "Best per column in bold (AES, ASTS and AS-L1 among the cells with SR above 0)."
+"""The tables' bold rule (``_cells``), as their headers and captions state it."""
 _HEAD = {"AES": "AES ↓", "ASTS": "ASTS ↓", "AS_L1": "AS-L1 ↓", "SR": "SR (%) ↑"}
 
 
@@ -192,8 +194,7 @@ def render_table(rows: Sequence[Mapping[str, Any]], errors: Mapping[tuple, int] 
     """``table.md`` from summary rows (see the module docstring for its sections)."""
     lines = ["# DeViGrasp-Bench results", "",
              "AES and ASTS in high-level steps, AS-L1 on normalized actions, SR in percent with its "
-             "95 % Wilson interval [lo–hi]; pooled over seeds. Best per column in bold; a cell with SR 0 "
-             "is bold in no other column (a fall ends early, a stand-still moves smoothly).", ""]
+             "95 % Wilson interval [lo–hi]; pooled over seeds. " + BEST_IN_BOLD, ""]
     by = {(r["policy"], r["level"], r["terrain"], r["objects"]): r for r in rows
           if r.get("motion", "static") == "static"}  # the moving cells have a section of their own
     for b in table_blocks(rows):
@@ -373,7 +374,7 @@ def render_paired(records: Sequence[Mapping[str, Any]], baseline: str, policies:
         raise ValueError(f"--paired {baseline}: no episode of that policy here; policies present: "
                          f"{', '.join(present)}")
     lines = []
-    for cell, recs in group(records, ("level", "terrain", "objects", "motion")).items():
+    for cell, recs in group(records, CELL_FIELDS[1:]).items():
         rows = [paired(recs, p, baseline) for p in policies if p != baseline]
         rows = [r for r in rows if r["episodes"]]
         if not rows:
