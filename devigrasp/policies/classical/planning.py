@@ -59,6 +59,9 @@ class GraspPlanner:
         self.cfg = cfg
         self.ik = ik
         self.uncertainty = uncertainty
+        self.moving = False
+        """the target rides a moving table: the jaws take the widest clearance (the hand trails
+        a moving grasp by up to a step, as far as a centimetre's estimate error)"""
         self.q_home = Q_HOME.copy()
 
     def reset(self, grasps, size, com, category, symmetry: str) -> None:
@@ -73,6 +76,7 @@ class GraspPlanner:
         self.category = category
         self.symmetry = symmetry
         self.excluded: set = set()
+        self.moving = False
 
     def plan(self, obs: StepObservation, T_obj: np.ndarray, only: tuple | None = None):
         """Best reachable candidate (see the module) for the world object pose ``T_obj``, or
@@ -150,10 +154,10 @@ class GraspPlanner:
         from ...grasps.profiles import profile_for
 
         prof = profile_for(self.category, width)
-        if self.uncertainty is None:
+        if self.uncertainty is None and not self.moving:
             return prof
         # widened as far as the estimate is uncertain: fully at a centimetre
-        k = min(1.0, self.uncertainty() / self.cfg.estimate_uncertainty_full)
+        k = 1.0 if self.moving else min(1.0, self.uncertainty() / self.cfg.estimate_uncertainty_full)
         c = self.cfg.estimate_clearance.get(self.category, self.cfg.estimate_clearance["user"])
         clearance = prof.fixed_jaw_clearance + k * max(0.0, c - prof.fixed_jaw_clearance)
         return prof.with_(fixed_jaw_clearance=clearance, open_margin=prof.open_margin + k * self.cfg.estimate_margin)

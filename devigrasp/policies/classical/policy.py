@@ -62,6 +62,17 @@ from .table_face import TableFace
 from .target import TargetTracker, box_model
 
 
+def _carried(T_world_object: np.ndarray) -> np.ndarray:
+    """The frame a table carries the object in: its position and its yaw about the vertical.
+    A plan rides on this, not on the full pose: an object the jaws nudge rolls (a handle, a
+    ball), and a grasp that follows its roll spins round it."""
+    c, s = math.cos(yaw_of(T_world_object)), math.sin(yaw_of(T_world_object))
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = T_world_object[:3, 3]
+    return T
+
+
 def _planar(forward: float, turn: float) -> np.ndarray:
     """4×4 motion of a frame that advances ``forward`` [m] along its x while turning ``turn``
     [rad] about its z (the chord of the arc)."""
@@ -133,6 +144,7 @@ class ClassicalGraspPolicy:
         self.motion.reset()
         self._estimate_now = None
         self._last_time = None
+        self._time = obs.time
         self.pose_estimate = None
         self.committed_pose = None
         self.commits = 0
@@ -215,11 +227,12 @@ class ClassicalGraspPolicy:
         ang = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))
         goal_dp = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
         k = 1.0 if tight else 2.0
-        # a moving target's pose moves on between steps: goal and hand trail it by up to a step
+        # a moving target's pose moves and turns on between steps: goal and hand trail it by up to a step
         trail = float(np.linalg.norm(self.motion.velocity)) * STEP_S if self.motion.moving else 0.0
+        turn = abs(self.motion.yaw_rate) * STEP_S if self.motion.moving else 0.0
         on_goal = self.cfg.position_tolerance + trail if self.motion.moving else 1e-3
         return (goal_dp < on_goal and dp < self.cfg.position_tolerance * k + trail
-                and ang < self.cfg.rotation_tolerance * k)
+                and ang < self.cfg.rotation_tolerance * k + turn)
 
     def _start_lift(self, obs: StepObservation) -> None:
         """LIFT from the plan's grasp (``LiftPath.start``)."""
@@ -256,7 +269,8 @@ class ClassicalGraspPolicy:
         target stood from the arm base)."""
         self._plan, self._plan_origin = plan, self.object_world[:3, 3].copy()
         self._plan_yaw = yaw_of(self.object_world)
-        inv = np.linalg.inv(self.object_world)
+        self._plan_time = self._time
+        inv = np.linalg.inv(_carried(self.object_world))
         self._plan_rel = (inv @ plan[1], inv @ plan[2])
         if obs is not None:
             p = (np.linalg.inv(obs.arm_base_world) @ self.object_world)[:3, 3]
@@ -266,7 +280,8 @@ class ClassicalGraspPolicy:
         """The plan's grasp and pre-grasp poses on the object where it is now (a moving target)."""
         rel_grasp, rel_pre = self._plan_rel
         p = self._plan
-        self._plan = (p[0], self.object_world @ rel_grasp, self.object_world @ rel_pre, *p[3:])
+        T = _carried(self.object_world)
+        self._plan = (p[0], T @ rel_grasp, T @ rel_pre, *p[3:])
 
     def _clear_ahead(self, obs: StepObservation) -> bool:
         """Nothing in the forward view's middle third stands higher than 15 cm under the arm
@@ -445,6 +460,7 @@ class ClassicalGraspPolicy:
 
     def act(self, obs: StepObservation) -> np.ndarray:
         cfg = self.cfg
+        self._time = obs.time
         self._aim = None
         T_obj = self._estimate_object(obs)
         holding_phase = self.phase in (Phase.CLOSE, Phase.LIFT, Phase.HOLD)
@@ -496,6 +512,7 @@ class ClassicalGraspPolicy:
                 T_meas[:3, 3] = self.target.measured
                 self.motion.update(obs.time, T_meas, heading=obs.arm_base_world[:3, 0])
             self.object_world = self.motion.predict(T_obj, self._lead(obs, T_obj))
+            self.planner.moving = self.motion.moving
             if self.estimator is not None:
                 self.pose_estimate = T_obj
 
@@ -595,11 +612,7 @@ class ClassicalGraspPolicy:
                 p = (T_ab_inv @ self.object_world)[:3, 3]
                 self._unreachable += 1
                 self.log.append(f"{obs.step}: no reachable candidate at {p[0]:.2f} m: re-approach")
-                if self.motion.moving:
-                    # a moving target drifts between tries: walk back out to the usual standoff
-                    self.cfg = replace(self.cfg, standoff=ClassicalConfig.standoff)
-                else:
-                    self.cfg = replace(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
+                self.cfg = replace(self.cfg, standoff=max(0.3, self.cfg.standoff - 0.05))
                 self.phase = Phase.APPROACH
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
             back_off = float(np.linalg.norm(plan[2][:3, 3] - plan[1][:3, 3]))
@@ -624,6 +637,22 @@ class ClassicalGraspPolicy:
 
         if self.motion.moving and self._plan is not None and self.phase in (Phase.PREGRASP, Phase.GRASP, Phase.CLOSE):
             self._follow_plan()
+            # the oracle's yaw; an estimator's swings under degradation: the turn its motion fit gives
+            turned = (abs(wrap_half_turn(yaw_of(self.object_world) - self._plan_yaw)) if self.estimator is None
+                      else abs(self.motion.yaw_rate) * max(0.0, obs.time - self._plan_time))
+            k = 1.0 if self.phase == Phase.PREGRASP else 2.0
+            if self.phase != Phase.CLOSE and turned > k * cfg.replan_yaw:
+                # a turning table turns the grasp riding on it out of the arm's reach: check the
+                # candidate where it is now, and in the pre-grasp change to one that reaches if
+                # it does not (in the final advance the jaws are at the object: carry on)
+                plan = self.planner.plan(obs, self.object_world, only=self._plan[4:6])
+                if plan is None and self.phase == Phase.PREGRASP:
+                    plan = self.planner.plan(obs, self.object_world)
+                if plan is not None:
+                    if plan[4:6] != self._plan[4:6]:
+                        self.log.append(f"{obs.step}: the target turned {math.degrees(turned):.0f}°:"
+                                        f" re-planned (candidate {plan[4]})")
+                    self._set_plan(plan, obs)
         elif self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
             moved = np.linalg.norm(self.object_world[:3, 3] - self._plan_origin)
             turned = 0.0
@@ -673,10 +702,13 @@ class ClassicalGraspPolicy:
             # still short of the loose reach (``_reached``'s 2 × tolerance) and no nearer in 3 steps
             no_progress = (len(self._gap_hist) == 4 and self._gap_hist[-1] > 2 * cfg.position_tolerance
                            and self._gap_hist[0] - self._gap_hist[-1] < 0.002)
+            # a moving target's goal trails the grasp by up to a step
+            blocked_gap = cfg.blocked_goal_gap + (float(np.linalg.norm(self.motion.velocity)) * STEP_S
+                                                  if self.motion.moving else 0.0)
             if self._reached(obs, target, tight=True) or (self._reached(obs, target) and self._stalled(obs)):
                 self.phase, self._counter = Phase.CLOSE, 0
             elif (self._goal_dwell(obs, target) >= cfg.blocked_steps
-                  or (no_progress and goal_gap < cfg.blocked_goal_gap)):
+                  or (no_progress and goal_gap < blocked_gap)):
                 # blocked short of the grasp (a jaw landed on the object: the estimate is off)
                 if self._retries < cfg.max_retries:
                     self._retries += 1
