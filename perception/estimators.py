@@ -524,6 +524,9 @@ class ThmEstimator(Estimator):
         capacity, hold, inertia, max_age, velocity_gain: see :class:`~perception.memory.TargetRecovery`.
         moving_inertia: the recovery's inertia while ``set_moving(True)`` (None: ``inertia``):
             a long recursion averages a still target well and trails a moving one.
+        moving_velocity_gain: the recovery's ``velocity_gain`` while ``set_moving(True)``
+            (None: ``velocity_gain``): the recursion then mixes the new evidence with where
+            the previous point has moved on to, not with where it was.
     """
 
     name = "thm"
@@ -538,12 +541,16 @@ class ThmEstimator(Estimator):
         max_age: int | None = None,
         velocity_gain: float = 0.0,
         moving_inertia: float | None = None,
+        moving_velocity_gain: float | None = None,
         **kw,
     ) -> None:
         self.recovery = TargetRecovery(views, capacity=capacity, hold=hold, inertia=inertia, max_age=max_age,
                                        velocity_gain=velocity_gain)
         self.inertia = self.recovery.inertia
+        self.velocity_gain = self.recovery.velocity_gain
         self.moving_inertia = None if moving_inertia is None else _v.real("moving_inertia", moving_inertia, lo=0.0)
+        self.moving_velocity_gain = (None if moving_velocity_gain is None
+                                     else _v.real("moving_velocity_gain", moving_velocity_gain, lo=0.0))
         self.last = None
         super().__init__(**kw)
 
@@ -555,6 +562,11 @@ class ThmEstimator(Estimator):
     def _update(self, obs, dt):
         moving = self.moving and self.moving_inertia is not None
         self.recovery.inertia = self.moving_inertia if moving else self.inertia
+        gain = self.moving_velocity_gain if self.moving and self.moving_velocity_gain is not None else self.velocity_gain
+        if gain != self.recovery.velocity_gain:
+            self.recovery.velocity_gain = gain
+            if gain == 0.0:
+                self.recovery.velocity[:] = 0.0  # a target seen still again: no velocity left over
         out = self.recovery.update([o for o in obs if o is not None], self._step)
         self.last = out
         rec = out.recovery

@@ -19,7 +19,7 @@ JAWS_SHUT = 0.02
 ESTIMATOR_OPTIONS = {
     "ema": {"alpha": 0.3, "moving_alpha": 0.6},
     "kalman": {"r0": 0.045, "accel_std": 0.002, "moving_accel_std": 0.3},
-    "thm": {"inertia": 30.0, "moving_inertia": 3.0},
+    "thm": {"inertia": 30.0, "moving_inertia": 3.0, "moving_velocity_gain": 0.3},
 }
 """Estimator settings for a static table-top target. EMA keeps the paper's VBC+EMA α = 0.3.
 The pose fits are millimetre-exact before the jitter, so what is left to average is the
