@@ -204,6 +204,18 @@ def test_target_motion_calls_a_jittered_still_target_still_and_fits_a_moving_one
     assert still.predict(_pose(1.5, 0.0), 0.5)[1, 3] == 0.0
 
 
+def test_a_plan_rides_the_tables_carry_not_the_objects_roll():
+    """A moving target's plan rides the frame the table carries the object in (position and
+    yaw): a handle the jaws nudge into a roll leaves the grasp where it was."""
+    from devigrasp.policies.classical.geometry import pose
+    from devigrasp.policies.classical.policy import _carried
+
+    upright = pose((1.2, 0.3, 0.8), (0.0, 0.0, 0.7))
+    rolled = pose((1.2, 0.3, 0.8), (1.1, -0.4, 0.7))
+    np.testing.assert_allclose(_carried(rolled), _carried(upright), atol=1e-12)
+    np.testing.assert_allclose(_carried(upright), upright, atol=1e-12)
+
+
 def test_a_far_views_shrinking_range_error_is_not_motion():
     """Walking in, a far view's range error shrinks (here 18 cm over 3 s along the heading):
     with the heading given, only motion across it counts."""

@@ -159,3 +159,30 @@ def test_told_the_target_moves_an_estimator_with_moving_settings_trails_it_less(
     est.set_moving(True)
     est.reset()
     assert est.moving is False
+
+
+def test_thm_velocity_while_moving_removes_the_lag_the_inertia_leaves():
+    """THM's recursion with the moving inertia alone trails a 0.1 m/s target by a few steps'
+    travel; with ``moving_velocity_gain`` it mixes the evidence with where the previous point
+    has moved on to, and the lag falls below a third (what is left is the hold memory's own
+    trail). Not told the target moves, the gain does
+    nothing; told it stopped, no velocity is left over."""
+    def run(told: bool, steps: int = 60, **options):
+        est = make_estimator("thm", inertia=30.0, moving_inertia=3.0, **options)
+        for k in range(steps):
+            est.set_moving(told)
+            p = np.array([1.5, 0.016 * k, 0.7])
+            r = est.update([obs(p), obs(p, "wrist")], 0.16 * k)
+        return est, float(np.linalg.norm(r.position - p))
+
+    _, inertia_only = run(True)
+    est, with_velocity = run(True, moving_velocity_gain=0.3)
+    assert inertia_only > 0.02, inertia_only  # ~3 steps of 1.6 cm
+    assert with_velocity < 0.3 * inertia_only, (inertia_only, with_velocity)
+    assert float(np.linalg.norm(est.recovery.velocity)) == pytest.approx(0.016, rel=0.05)
+    assert run(False, moving_velocity_gain=0.3)[1] == pytest.approx(run(False)[1], abs=1e-12)
+    est.set_moving(False)
+    est.update([obs([1.5, 1.0, 0.7])], 0.16 * 60)
+    assert not est.recovery.velocity.any()
+    with pytest.raises(InvalidInputError, match="moving_velocity_gain"):
+        make_estimator("thm", moving_velocity_gain=-1.0)
