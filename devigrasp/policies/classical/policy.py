@@ -15,8 +15,11 @@ target no camera has a line of sight to (the open jaws stand in front of it:
 **A moving target** (a table that moves, DQ-Bench; ``TargetMotion``): the approach heads for
 where the target will be when the base gets there; from the align on, the base keeps pace
 (holding the target where it was when the grasp was planned), the plan's pre-grasp and grasp
-poses ride with the object, and the hand's goal leads it by ``motion_lead``. A still target
-meets none of this.
+poses ride with the object's position and yaw (what the table carries; not a nudged object's
+roll), and the hand's goal leads it by ``motion_lead``. As the table turns, the candidate's
+reach is checked again every ``replan_yaw`` of turn, and in the pre-grasp a candidate turned
+out of reach gives way to one that reaches. The jaws take the widest clearance of an estimated
+pose (the hand trails a moving grasp by up to a step). A still target meets none of this.
 
 **What the policy knows.** The robot's own pose (odometry) and arm state; the identity of the
 object (its size and candidate set, as a known-object grasp pipeline does); and, per step, the
