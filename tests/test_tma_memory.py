@@ -65,13 +65,26 @@ def test_hypothesis_tokens_follow_the_slots_and_are_masked_when_invalid():
         buf.features(2, math.pi, False, None, [held])
 
 
+#: Estimator options the classical policy took after the shipped TMA model was trained: its
+#: hypotheses run without them, as in its training (assets/models/tma/README.md says so).
+NEWER_THAN_THE_SHIPPED_MODEL = {"thm": {"moving_velocity_gain"}}
+
+
 def test_the_shipped_config_s_hypotheses_are_the_classical_policy_s_estimators():
+    """The training config's hypotheses are the classical policy's estimators with its options,
+    less those newer than the shipped model; the shipped model's sidecar holds the config's."""
     pytest.importorskip("pybullet")
     from devigrasp.policies.classical import ESTIMATOR_OPTIONS
 
-    cfg = json.loads((Path(__file__).resolve().parents[1] / "configs" / "learning" / "tma_cpu.json").read_text())
-    hyp = cfg["model"]["hypotheses"]
-    assert hyp and all(hyp[name] == ESTIMATOR_OPTIONS[name] for name in hyp)
+    root = Path(__file__).resolve().parents[1]
+    hyp = json.loads((root / "configs" / "learning" / "tma_cpu.json").read_text())["model"]["hypotheses"]
+    assert hyp
+    for name, options in hyp.items():
+        newer = NEWER_THAN_THE_SHIPPED_MODEL.get(name, set())
+        assert newer <= set(ESTIMATOR_OPTIONS[name]), (name, newer)  # no stale entry
+        assert options == {k: v for k, v in ESTIMATOR_OPTIONS[name].items() if k not in newer}, name
+    shipped = json.loads((root / "assets" / "models" / "tma" / "tma.onnx.json").read_text())["hypotheses"]
+    assert [[n, o] for n, o in hyp.items()] == shipped
 
 
 def test_ego_frame_turns_and_moves_with_the_arm_base():
