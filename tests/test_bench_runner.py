@@ -118,6 +118,25 @@ def test_an_archived_folder_resumes_from_its_gzipped_records(tmp_path):
     assert path.read_bytes().startswith(first)
 
 
+def test_a_finished_archived_folder_resumes_without_a_change(tmp_path):
+    """Every planned episode in: the resume runs nothing, leaves the records packed and
+    run.json as it was, and still refuses other fixed settings."""
+    import gzip
+
+    out = tmp_path / "run"
+    run_bench(config(), out, quiet=True, report=False)
+    path = out / "episodes.jsonl"
+    (out / "episodes.jsonl.gz").write_bytes(gzip.compress(path.read_bytes()))
+    path.unlink()
+    (out / ".lock").unlink()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    outcome = run_bench(config(), out, quiet=True, report=False)
+    assert (outcome.ran, outcome.skipped) == (0, outcome.planned)
+    assert outcome.rows and {p.name: p.read_bytes() for p in out.iterdir()} == before
+    with pytest.raises(BenchConfigError, match="other settings"):
+        run_bench(config(max_steps=7), out, quiet=True, report=False)
+
+
 def test_serial_run_resume_and_summary(tmp_path):
     out = tmp_path / "run"
     outcome = run_bench(config(), out, quiet=True)

@@ -74,7 +74,7 @@ from .spec import (
     valid_motions,
     valid_terrains,
 )
-from .store import ResultStore, update_run_json
+from .store import EPISODES_FILE, PACKED_FILE, ResultStore, read_records, update_run_json
 
 RAY_HINT = 'Ray is not installed; install the extra with: pip install -e ".[ray]"'
 _MESSAGE_CHARS = 500
@@ -536,13 +536,19 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
     load_episode_fn(config.episode_fn)  # fail before anything is written
     plan = plan_episodes(config, out)
     check_user_objects(tuple(dict.fromkeys(entry for _, entry in plan)))
+    planned_keys = {spec.key for spec, _ in plan}
+    has_records = (out / EPISODES_FILE).exists() or (out / PACKED_FILE).exists()
+    finished = [r for r in read_records(out) if r["key"] in planned_keys] if has_records else []
+    if plan and len(finished) == len(planned_keys) and not failure_videos:
+        # nothing to run: the folder stays as it is (an archived one packed, run.json as it was)
+        update_run_json(out, config.fixed_settings(), None)
+        return _finish(config, out, finished, len(plan), 0, 0, report, t0)
     with ResultStore(out) as store:
         update_run_json(out, config.fixed_settings(), {
             "config": config.to_dict(), "workers": workers, "ray": ray, "episodes_planned": len(plan)})
         if store.torn_bytes and not quiet:
             print(f"dropped a torn last line ({store.torn_bytes} bytes) of {store.path}, left by an interrupted "
                   "run; that episode runs again", file=sys.stderr)
-        planned_keys = {spec.key for spec, _ in plan}
         todo = [(spec, entry) for spec, entry in plan if spec.key not in store.keys]
         done = [r for r in store.records if r["key"] in planned_keys]
         if config.videos:
@@ -568,14 +574,19 @@ def run_bench(config: BenchConfig, out: str | os.PathLike, *, workers: int = 1, 
             records.close()  # stops the workers
     if failure_videos:
         _film_failures(plan, done, out, config.episode_fn, failure_videos, workers, ray, in_flight, quiet)
+    return _finish(config, out, done, len(plan), len(todo), errors, report, t0)
+
+
+def _finish(config: BenchConfig, out: Path, done, planned: int, ran: int, errors: int, report: bool,
+            t0: float) -> BenchOutcome:
+    """Summary rows of the finished episodes, and the report when asked."""
     rows = summarize(done, {"policy": config.policies, "level": config.levels, "terrain": config.terrains,
                             "motion": config.motions})
     if report:
         from .report import write_report  # noqa: PLC0415 - matplotlib only when reporting
 
         write_report(out, quiet=True)
-    return BenchOutcome(out, len(plan), len(plan) - len(todo), len(todo), errors, rows,
-                        time.perf_counter() - t0)
+    return BenchOutcome(out, planned, planned - ran, ran, errors, rows, time.perf_counter() - t0)
 
 
 def _records(tasks: Sequence[Task], fn_path: str, workers: int, ray: str | None,

@@ -181,11 +181,12 @@ def _canonical(key: str, value: Any) -> Any:
     return f"assets/models/{path.name}" if is_shipped else value
 
 
-def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapping[str, Any]) -> dict[str, Any]:
+def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapping[str, Any] | None) -> dict[str, Any]:
     """Check ``fixed`` against the folder's ``run.json`` and record this run; returns the file's content.
 
     fixed: settings every episode of the folder must share (refused when they differ).
-    grid: this run's episode grid and execution settings, appended under ``runs``.
+    grid: this run's episode grid and execution settings, appended under ``runs``; None checks
+    only (a run with nothing left to do writes nothing).
     """
     path = Path(out) / RUN_FILE
     info: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"fixed": dict(fixed), "runs": []}
@@ -195,6 +196,8 @@ def update_run_json(out: str | os.PathLike, fixed: Mapping[str, Any], grid: Mapp
     if diff:
         what = "; ".join(f"{k}: folder has {a!r}, this run asks {b!r}" for k, (a, b) in diff.items())
         raise BenchConfigError(f"{out} holds episodes made with other settings ({what}); use another --out")
+    if grid is None:
+        return info
     info["fixed"] = {**dict(fixed), **old}
     info["runs"].append({"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **dict(grid)})
     tmp = path.with_suffix(".json.tmp")
