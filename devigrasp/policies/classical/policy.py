@@ -69,11 +69,7 @@ def _carried(T_world_object: np.ndarray) -> np.ndarray:
     """The frame a table carries the object in: its position and its yaw about the vertical.
     A plan rides on this, not on the full pose: an object the jaws nudge rolls (a handle, a
     ball), and a grasp that follows its roll spins round it."""
-    c, s = math.cos(yaw_of(T_world_object)), math.sin(yaw_of(T_world_object))
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    T[:3, 3] = T_world_object[:3, 3]
-    return T
+    return pose(T_world_object[:3, 3], (0.0, 0.0, yaw_of(T_world_object)))
 
 
 def _planar(forward: float, turn: float) -> np.ndarray:
@@ -230,12 +226,38 @@ class ClassicalGraspPolicy:
         ang = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2)))
         goal_dp = np.linalg.norm(obs.ee_goal[:3] - T_target[:3, 3])
         k = 1.0 if tight else 2.0
-        # a moving target's pose moves and turns on between steps: goal and hand trail it by up to a step
-        trail = float(np.linalg.norm(self.motion.velocity)) * STEP_S if self.motion.moving else 0.0
-        turn = abs(self.motion.yaw_rate) * STEP_S if self.motion.moving else 0.0
+        trail, turn = self._step_trail()
         on_goal = self.cfg.position_tolerance + trail if self.motion.moving else 1e-3
         return (goal_dp < on_goal and dp < self.cfg.position_tolerance * k + trail
                 and ang < self.cfg.rotation_tolerance * k + turn)
+
+    def _step_trail(self) -> tuple[float, float]:
+        """([m], [rad]) how far a moving target travels and turns in one step, (0, 0) for a still
+        one: goal and hand trail it by up to that."""
+        if not self.motion.moving:
+            return 0.0, 0.0
+        return float(np.linalg.norm(self.motion.velocity)) * STEP_S, abs(self.motion.yaw_rate) * STEP_S
+
+    def _turned(self, obs: StepObservation) -> float:
+        """[rad] how far the target has turned since the plan, modulo a half turn: the oracle's
+        yaw; an estimator's yaw swings between steps under degradation (round bottles and bowls
+        have none), so for it the turn its motion fit gives, none on a still target."""
+        if self.estimator is None:
+            return abs(wrap_half_turn(yaw_of(self.object_world) - self._plan_yaw))
+        if self.motion.moving:
+            return abs(self.motion.yaw_rate) * max(0.0, obs.time - self._plan_time)
+        return 0.0
+
+    def _replan_same_first(self, obs: StepObservation, full: bool = True):
+        """Re-plan on the object where it is now: the plan's candidate first (hysteresis: no
+        hopping between near-equal candidates on every noisy step), with ``full`` the best
+        candidate if that one no longer reaches; the new plan, adopted, or None (kept as it was)."""
+        plan = self.planner.plan(obs, self.object_world, only=self._plan[4:6])
+        if plan is None and full:
+            plan = self.planner.plan(obs, self.object_world)
+        if plan is not None:
+            self._set_plan(plan, obs)
+        return plan
 
     def _start_lift(self, obs: StepObservation) -> None:
         """LIFT from the plan's grasp (``LiftPath.start``)."""
@@ -640,39 +662,25 @@ class ClassicalGraspPolicy:
 
         if self.motion.moving and self._plan is not None and self.phase in (Phase.PREGRASP, Phase.GRASP, Phase.CLOSE):
             self._follow_plan()
-            # the oracle's yaw; an estimator's swings under degradation: the turn its motion fit gives
-            turned = (abs(wrap_half_turn(yaw_of(self.object_world) - self._plan_yaw)) if self.estimator is None
-                      else abs(self.motion.yaw_rate) * max(0.0, obs.time - self._plan_time))
+            turned = self._turned(obs)
             k = 1.0 if self.phase == Phase.PREGRASP else 2.0
             if self.phase != Phase.CLOSE and turned > k * cfg.replan_yaw:
                 # a turning table turns the grasp riding on it out of the arm's reach: check the
                 # candidate where it is now, and in the pre-grasp change to one that reaches if
                 # it does not (in the final advance the jaws are at the object: carry on)
-                plan = self.planner.plan(obs, self.object_world, only=self._plan[4:6])
-                if plan is None and self.phase == Phase.PREGRASP:
-                    plan = self.planner.plan(obs, self.object_world)
-                if plan is not None:
-                    if plan[4:6] != self._plan[4:6]:
-                        self.log.append(f"{obs.step}: the target turned {math.degrees(turned):.0f}°:"
-                                        f" re-planned (candidate {plan[4]})")
-                    self._set_plan(plan, obs)
+                before = self._plan[4:6]
+                plan = self._replan_same_first(obs, full=self.phase == Phase.PREGRASP)
+                if plan is not None and plan[4:6] != before:
+                    self.log.append(f"{obs.step}: the target turned {math.degrees(turned):.0f}°:"
+                                    f" re-planned (candidate {plan[4]})")
         elif self.phase in (Phase.PREGRASP, Phase.GRASP) and self._plan_origin is not None:
             moved = np.linalg.norm(self.object_world[:3, 3] - self._plan_origin)
-            turned = 0.0
-            if self.estimator is None:
-                # the oracle's yaw only: an estimator's yaw swings between steps under
-                # degradation (round bottles and bowls have none), and re-planning on it makes
-                # the hand chase a turning grasp
-                turned = abs(wrap_half_turn(yaw_of(self.object_world) - self._plan_yaw))
+            # re-planning on an estimator's swinging yaw makes the hand chase a turning grasp
+            turned = self._turned(obs)
             k = 1.0 if self.phase == Phase.PREGRASP else 2.0
             if moved > k * cfg.replan_distance or turned > k * cfg.replan_yaw:
-                # the same candidate on the moved estimate first (hysteresis: no hopping between
-                # near-equal candidates on every noisy step), a full re-plan only if it is lost
-                plan = self.planner.plan(obs, self.object_world, only=self._plan[4:6])
-                if plan is None:
-                    plan = self.planner.plan(obs, self.object_world)
+                plan = self._replan_same_first(obs)
                 if plan is not None:
-                    self._set_plan(plan, obs)
                     how = f", turned {math.degrees(turned):.0f}°" if self.estimator is None else ""
                     self.log.append(f"{obs.step}: estimate moved {moved * 100:.0f} cm{how}: re-planned (candidate {plan[4]})")
 
@@ -706,8 +714,7 @@ class ClassicalGraspPolicy:
             no_progress = (len(self._gap_hist) == 4 and self._gap_hist[-1] > 2 * cfg.position_tolerance
                            and self._gap_hist[0] - self._gap_hist[-1] < 0.002)
             # a moving target's goal trails the grasp by up to a step
-            blocked_gap = cfg.blocked_goal_gap + (float(np.linalg.norm(self.motion.velocity)) * STEP_S
-                                                  if self.motion.moving else 0.0)
+            blocked_gap = cfg.blocked_goal_gap + self._step_trail()[0]
             if self._reached(obs, target, tight=True) or (self._reached(obs, target) and self._stalled(obs)):
                 self.phase, self._counter = Phase.CLOSE, 0
             elif (self._goal_dwell(obs, target) >= cfg.blocked_steps
