@@ -267,6 +267,28 @@ def test_oracle_adopts_a_reachable_candidate_only_in_the_pregrasp(task):
     assert not thm.adopt(obs, mine)
 
 
+def test_the_oracles_hand_waits_at_the_pregrasp_it_will_plan_and_an_estimators_at_the_ready_pose(task):
+    """Near the standoff the oracle's hand moves to the pre-grasp planned from where the base
+    will stop, so its pre-grasp starts next to its goal; an estimator's hand stays at the ready
+    pose, out of the forward view's line of sight to the target."""
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies import ClassicalGraspPolicy
+
+    gaps = {}
+    for name in ("oracle", "thm"):
+        obs = task.reset(2)
+        grasps = grasps_for(task.object_spec)
+        pol = ClassicalGraspPolicy(name)
+        pol.reset(obs, grasps, task.object_spec.size)
+        obs = _drive_to_pregrasp(task, pol, obs)
+        pre = np.linalg.inv(obs.arm_base_world) @ pol._plan[2]
+        ee = obs.ee_pose_arm_base[:3, 3]
+        gaps[name] = (float(np.linalg.norm(ee - pre[:3, 3])),
+                      float(np.linalg.norm(ee - np.asarray(pol.cfg.ready_position))))
+    assert gaps["oracle"][0] < 0.03, gaps
+    assert gaps["thm"][1] < 0.04 and gaps["thm"][0] > 0.08, gaps
+
+
 def test_check_env_passes():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
@@ -309,7 +331,8 @@ def test_oracle_lifts_an_object_found_in_its_jaws_and_follows_the_goal(task):
 
     obs = task.reset(2)
     grasps = grasps_for(task.object_spec)
-    pol = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True))
+    # no staged pre-grasp: the hand starts the pre-grasp away from the object
+    pol = ClassicalGraspPolicy("oracle", ClassicalConfig(follow_goal=True, stage_distance=0.0))
     pol.reset(obs, grasps, task.object_spec.size)
     obs = _drive_to_pregrasp(task, pol, obs)
     hand = obs.arm_base_world @ obs.ee_pose_arm_base

@@ -73,6 +73,12 @@ class ClassicalConfig:
     """[m/s] forward/back speed limit of the base keeping pace with a moving target."""
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
+    stage_distance: float = 0.40
+    """[m] APPROACH, ``oracle``, a still target: within this of the standoff the hand moves to the
+    pre-grasp of the candidate planned from where the base will stop, held in the arm-base
+    frame, so the pre-grasp starts at its goal rather than 0.2–0.45 m from it (0: off)."""
+    stage_replan: int = 6
+    """APPROACH: steps between the plans of the staged pre-grasp (each runs the IK)."""
     pregrasp_offset_min: float = 0.065
     """[m] the back-off used when ``pregrasp_offset`` is out of reach (the open jaws' tips
     still clear a ball's top by ~3 cm)."""

@@ -2,7 +2,8 @@
 object's offline grasp candidates.
 
 Phases (``Phase``): ``approach`` (walk and turn until the arm base stands ``standoff`` in front
-of the target) → ``align`` (stop, let the base settle, re-plan) → ``pregrasp`` (move the
+of the target; the ``oracle``'s hand goes ahead to the pre-grasp it will plan there,
+``stage_distance``) → ``align`` (stop, let the base settle, re-plan) → ``pregrasp`` (move the
 end-effector to the chosen candidate backed off ``pregrasp_offset`` along its approach axis,
 gripper open to the object's width plus a margin) → ``grasp`` (advance along the approach
 axis, close) → ``lift`` → ``hold``. A ``wait`` phase stops the base and the arm whenever the
@@ -157,6 +158,8 @@ class ClassicalGraspPolicy:
         self._gap_hist: list = []
         self._closed_steps = 0
         self._stepped_in = False
+        self._staged = None
+        self._stage_age = -1
         self.drops = 0
         self.object_world = None
         self._aim = None
@@ -307,6 +310,25 @@ class ClassicalGraspPolicy:
         p = self._plan
         T = _carried(self.object_world)
         self._plan = (p[0], T @ rel_grasp, T @ rel_pre, *p[3:])
+
+    def _staged_pregrasp(self, obs: StepObservation, err: float, bearing: float):
+        """APPROACH, ``oracle``: the world pose of the pre-grasp planned from where the base will
+        stop (``err`` on, turned by ``bearing``), carried along in the arm-base frame; None
+        beyond ``stage_distance``, for a moving target or with nothing in reach. ALIGN re-plans
+        from the settled base and starts the pre-grasp next to it. An estimator keeps the ready
+        pose: the staged hand stands in the forward view's line of sight to the target."""
+        cfg = self.cfg
+        if (self.estimator is not None or self.motion.moving or self.object_world is None
+                or cfg.stage_distance <= 0 or err > cfg.stage_distance):
+            self._staged, self._stage_age = None, -1
+            return None
+        if self._stage_age < 0 or self._stage_age >= cfg.stage_replan:
+            T_stop = obs.arm_base_world @ _planar(max(0.0, err), bearing)
+            plan = self.planner.plan(replace(obs, arm_base_world=T_stop), self.object_world)
+            self._stage_age = 0
+            self._staged = None if plan is None else np.linalg.inv(T_stop) @ plan[2]
+        self._stage_age += 1
+        return None if self._staged is None else obs.arm_base_world @ self._staged
 
     def _clear_ahead(self, obs: StepObservation) -> bool:
         """Nothing in the forward view's middle third stands higher than 15 cm under the arm
@@ -599,9 +621,10 @@ class ClassicalGraspPolicy:
                 self.log.append(f"{obs.step}: at standoff ({dist:.2f} m{where}): align")
                 v = omega = 0.0
             # meanwhile bring the gripper to a ready pose, pointing down and ahead (saves the
-            # ~25 steps the 0.06 rad/step rotation limit costs after stopping)
-            a = self._toward(obs, self._ready_pose(obs), 0.5, v, omega)
-            return a
+            # ~25 steps the 0.06 rad/step rotation limit costs after stopping); the oracle's,
+            # near the standoff, to the pre-grasp it will plan there
+            hand = self._staged_pregrasp(obs, err, bearing)
+            return self._toward(obs, self._ready_pose(obs) if hand is None else hand, 0.5, v, omega)
 
         if self.phase == Phase.ALIGN:
             self._counter += 1
