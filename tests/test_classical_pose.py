@@ -125,3 +125,25 @@ def test_the_reach_check_is_made_from_the_base_s_actual_pose_on_the_terrain():
         assert np.linalg.norm(policy.ik.error(q, T_goal)[:3]) < 0.01
     flat_q = policy.planner.plan(replace(obs, arm_base_world=T_near), T_obj)[6]
     assert np.abs(flat_q - q).max() > 0.05  # the pitched base needs other joint angles
+
+
+@pytest.mark.parametrize("terrain", ["slope", "stairs"])
+def test_the_approach_up_a_ramp_or_stairs_walks_at_the_commands_top_speed(terrain):
+    """Up the slope and the stairs to the landing's table the oracle reaches its standoff in
+    no more steps than its walk takes at 90 % of the command's top speed (0.22 m/s), plus 8
+    for the proportional stop: no slow gait left on, no back-and-forth at the landing."""
+    from controllers.command import V_MAX
+
+    task = get_task(terrain, "none", "box_cube_050")
+    obs = task.reset(5, object_name="box_cube_050")
+    policy = ClassicalGraspPolicy("oracle")
+    policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+    start = obs.arm_base_world[:2, 3].copy()
+    for step in range(100):
+        obs = task.step(policy.act(obs)).observation
+        if policy.phase != Phase.APPROACH:
+            break
+    assert policy.phase == Phase.ALIGN, policy.log
+    walked = float(np.linalg.norm(obs.arm_base_world[:2, 3] - start))
+    assert walked > 1.4, f"the {terrain}'s table stands on the landing, beyond its edge: {walked:.2f} m"
+    assert step + 1 <= walked / (0.9 * V_MAX * 0.16) + 8, (step + 1, walked)
