@@ -276,7 +276,7 @@ def test_the_oracles_hand_waits_at_the_pregrasp_it_will_plan_and_an_estimators_a
 
     gaps = {}
     for name in ("oracle", "thm"):
-        obs = task.reset(2)
+        obs = task.reset(1)
         grasps = grasps_for(task.object_spec)
         pol = ClassicalGraspPolicy(name)
         pol.reset(obs, grasps, task.object_spec.size)
@@ -285,7 +285,7 @@ def test_the_oracles_hand_waits_at_the_pregrasp_it_will_plan_and_an_estimators_a
         ee = obs.ee_pose_arm_base[:3, 3]
         gaps[name] = (float(np.linalg.norm(ee - pre[:3, 3])),
                       float(np.linalg.norm(ee - np.asarray(pol.cfg.ready_position))))
-    assert gaps["oracle"][0] < 0.03, gaps
+    assert gaps["oracle"][0] < ClassicalGraspPolicy("oracle").cfg.stage_margin + 0.02, gaps
     assert gaps["thm"][1] < 0.04 and gaps["thm"][0] > 0.08, gaps
 
 

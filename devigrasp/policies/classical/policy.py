@@ -159,6 +159,7 @@ class ClassicalGraspPolicy:
         self._closed_steps = 0
         self._stepped_in = False
         self._staged = None
+        self._staged_key = None
         self._stage_age = -1
         self.drops = 0
         self.object_world = None
@@ -320,15 +321,32 @@ class ClassicalGraspPolicy:
         cfg = self.cfg
         if (self.estimator is not None or self.motion.moving or self.object_world is None
                 or cfg.stage_distance <= 0 or err > cfg.stage_distance):
-            self._staged, self._stage_age = None, -1
+            self._staged, self._staged_key, self._stage_age = None, None, -1
             return None
         if self._stage_age < 0 or self._stage_age >= cfg.stage_replan:
             T_stop = obs.arm_base_world @ _planar(max(0.0, err), bearing)
-            plan = self.planner.plan(replace(obs, arm_base_world=T_stop), self.object_world)
+            plan = self.planner.plan(replace(self._from_ready(obs), arm_base_world=T_stop), self.object_world)
             self._stage_age = 0
-            self._staged = None if plan is None else np.linalg.inv(T_stop) @ plan[2]
+            self._staged_key = None if plan is None else plan[4:6]
+            if plan is None:
+                self._staged = None
+            else:
+                # backed off a little more: the base may stop a few centimetres past the standoff
+                T = plan[2].copy()
+                T[:3, 3] -= cfg.stage_margin * plan[1][:3, 0]
+                self._staged = np.linalg.inv(T_stop) @ T
         self._stage_age += 1
         return None if self._staged is None else obs.arm_base_world @ self._staged
+
+    def _from_ready(self, obs: StepObservation) -> StepObservation:
+        """``obs`` with the hand and its goal at the fixed ready pose, for the plans of the
+        oracle's staged pre-grasp and of its align: the candidate is chosen as from the ready
+        pose, not for being nearest a hand that went ahead to an earlier plan's."""
+        if self.estimator is not None or self.cfg.stage_distance <= 0:
+            return obs
+        cfg = self.cfg
+        return replace(obs, ee_pose_arm_base=pose(cfg.ready_position, cfg.ready_rpy),
+                       ee_goal=np.array([*cfg.ready_position, *cfg.ready_rpy], float))
 
     def _clear_ahead(self, obs: StepObservation) -> bool:
         """Nothing in the forward view's middle third stands higher than 15 cm under the arm
@@ -646,13 +664,18 @@ class ClassicalGraspPolicy:
                     omega = float(np.clip(cfg.k_omega * math.atan2(p[1], p[0]), -ACTION_SCALE[8], ACTION_SCALE[8]))
                     return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, v, omega]))
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
-            plan = self.planner.plan(obs, self.object_world)
+            plan, key = None, self._staged_key
+            if key is not None and tuple(key) not in self.planner.excluded:
+                # the candidate the hand went ahead to, while it still reaches from here
+                plan = self.planner.plan(self._from_ready(obs), self.object_world, only=tuple(key))
+            if plan is None:
+                plan = self.planner.plan(self._from_ready(obs), self.object_world)
             if plan is None and self.planner.excluded and self._unreachable >= 1:
                 # stepping closer did not help (the table holds the base back) and only the
                 # candidates that failed reach: a failure came from the estimate, not the
                 # candidate, so try them again on the refreshed estimate
                 self.planner.excluded.clear()
-                plan = self.planner.plan(obs, self.object_world)
+                plan = self.planner.plan(self._from_ready(obs), self.object_world)
                 if plan is not None:
                     self.log.append(f"{obs.step}: only failed candidates reach: try them again")
             if plan is None:
