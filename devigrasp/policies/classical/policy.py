@@ -340,9 +340,10 @@ class ClassicalGraspPolicy:
 
     def _from_ready(self, obs: StepObservation) -> StepObservation:
         """``obs`` with the hand and its goal at the fixed ready pose, for the plans of the
-        oracle's staged pre-grasp and of its align: the candidate is chosen as from the ready
-        pose, not for being nearest a hand that went ahead to an earlier plan's."""
-        if self.estimator is not None or self.cfg.stage_distance <= 0:
+        oracle's staged pre-grasp and of its align on a still target: the candidate is chosen
+        as from the ready pose, not for being nearest a hand that went ahead to an earlier
+        plan's. A moving target is planned from the hand where it is (time counts there)."""
+        if self.estimator is not None or self.cfg.stage_distance <= 0 or self.motion.moving_seen:
             return obs
         cfg = self.cfg
         return replace(obs, ee_pose_arm_base=pose(cfg.ready_position, cfg.ready_rpy),
