@@ -76,7 +76,8 @@ class ClassicalConfig:
     stage_distance: float = 0.40
     """[m] APPROACH, ``oracle``, a still target: within this of the standoff the hand moves to the
     pre-grasp of the candidate planned from where the base will stop, held in the arm-base
-    frame, so the pre-grasp starts at its goal rather than 0.2–0.45 m from it (0: off)."""
+    frame, so the pre-grasp starts a few centimetres from its goal rather than 0.2–0.45 m
+    (0: off)."""
     stage_margin: float = 0.04
     """[m] the staged pre-grasp stands this much farther back along the approach axis."""
     stage_replan: int = 6

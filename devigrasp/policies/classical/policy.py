@@ -315,8 +315,9 @@ class ClassicalGraspPolicy:
     def _staged_pregrasp(self, obs: StepObservation, err: float, bearing: float):
         """APPROACH, ``oracle``: the world pose of the pre-grasp planned from where the base will
         stop (``err`` on, turned by ``bearing``), carried along in the arm-base frame; None
-        beyond ``stage_distance``, for a moving target or with nothing in reach. ALIGN re-plans
-        from the settled base and starts the pre-grasp next to it. An estimator keeps the ready
+        beyond ``stage_distance``, for a moving target or with nothing in reach. ALIGN keeps
+        that candidate while it reaches from the settled base, and the pre-grasp starts next
+        to it. An estimator keeps the ready
         pose: the staged hand stands in the forward view's line of sight to the target."""
         cfg = self.cfg
         if (self.estimator is not None or self.motion.moving or self.object_world is None
