@@ -135,6 +135,14 @@ class GraspPlanner:
                 best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw, q)
         return best
 
+    def plan_first(self, obs: StepObservation, T_obj: np.ndarray, key: tuple | None, full: bool = True):
+        """The candidate ``key`` = (index, yaw_flip) if it reaches (hysteresis: no hopping
+        between near-equal candidates), else with ``full`` the best one; None if none reaches."""
+        plan = None if key is None else self.plan(obs, T_obj, only=tuple(key))
+        if plan is None and full:
+            plan = self.plan(obs, T_obj)
+        return plan
+
     def reach(self, T_goal, q0):
         """Joint angles that put the grasp point on ``T_goal`` (arm-base frame) within 1 cm /
         0.1 rad, solved from ``q0`` and then from home; None if neither reaches."""

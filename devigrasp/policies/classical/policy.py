@@ -256,9 +256,7 @@ class ClassicalGraspPolicy:
         """Re-plan on the object where it is now: the plan's candidate first (hysteresis: no
         hopping between near-equal candidates on every noisy step), with ``full`` the best
         candidate if that one no longer reaches; the new plan, adopted, or None (kept as it was)."""
-        plan = self.planner.plan(obs, self.object_world, only=self._plan[4:6])
-        if plan is None and full:
-            plan = self.planner.plan(obs, self.object_world)
+        plan = self.planner.plan_first(obs, self.object_world, self._plan[4:6], full)
         if plan is not None:
             self._set_plan(plan, obs)
         return plan
@@ -312,16 +310,21 @@ class ClassicalGraspPolicy:
         T = _carried(self.object_world)
         self._plan = (p[0], T @ rel_grasp, T @ rel_pre, *p[3:])
 
+    @property
+    def _stages(self) -> bool:
+        """The oracle stages its pre-grasp (``stage_distance`` > 0); an estimator keeps the ready
+        pose: a staged hand stands in the forward view's line of sight to the target."""
+        return self.estimator is None and self.cfg.stage_distance > 0
+
     def _staged_pregrasp(self, obs: StepObservation, err: float, bearing: float):
         """APPROACH, ``oracle``: the world pose of the pre-grasp planned from where the base will
         stop (``err`` on, turned by ``bearing``), carried along in the arm-base frame; None
         beyond ``stage_distance``, for a moving target or with nothing in reach. ALIGN keeps
         that candidate while it reaches from the settled base, and the pre-grasp starts next
-        to it. An estimator keeps the ready
-        pose: the staged hand stands in the forward view's line of sight to the target."""
+        to it."""
         cfg = self.cfg
-        if (self.estimator is not None or self.motion.moving or self.object_world is None
-                or cfg.stage_distance <= 0 or err > cfg.stage_distance):
+        if (not self._stages or self.motion.moving or self.object_world is None
+                or err > cfg.stage_distance):
             self._staged, self._staged_key, self._stage_age = None, None, -1
             return None
         if self._stage_age < 0 or self._stage_age >= cfg.stage_replan:
@@ -344,7 +347,7 @@ class ClassicalGraspPolicy:
         oracle's staged pre-grasp and of its align on a still target: the candidate is chosen
         as from the ready pose, not for being nearest a hand that went ahead to an earlier
         plan's. A moving target is planned from the hand where it is (time counts there)."""
-        if self.estimator is not None or self.cfg.stage_distance <= 0 or self.motion.moving_seen:
+        if not self._stages or self.motion.moving_seen:
             return obs
         cfg = self.cfg
         return replace(obs, ee_pose_arm_base=pose(cfg.ready_position, cfg.ready_rpy),
@@ -666,12 +669,11 @@ class ClassicalGraspPolicy:
                     omega = float(np.clip(cfg.k_omega * math.atan2(p[1], p[0]), -ACTION_SCALE[8], ACTION_SCALE[8]))
                     return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, v, omega]))
                 return normalize_action(np.array([0, 0, 0, 0, 0, 0, 0.5, 0, 0]))
-            plan, key = None, self._staged_key
-            if key is not None and tuple(key) not in self.planner.excluded:
-                # the candidate the hand went ahead to, while it still reaches from here
-                plan = self.planner.plan(self._from_ready(obs), self.object_world, only=tuple(key))
-            if plan is None:
-                plan = self.planner.plan(self._from_ready(obs), self.object_world)
+            # the candidate the hand went ahead to first, while it still reaches from here
+            key = self._staged_key
+            if key is not None and tuple(key) in self.planner.excluded:
+                key = None
+            plan = self.planner.plan_first(self._from_ready(obs), self.object_world, key)
             if plan is None and self.planner.excluded and self._unreachable >= 1:
                 # stepping closer did not help (the table holds the base back) and only the
                 # candidates that failed reach: a failure came from the estimate, not the
