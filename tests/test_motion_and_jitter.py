@@ -204,50 +204,6 @@ def test_target_motion_calls_a_jittered_still_target_still_and_fits_a_moving_one
     assert still.predict(_pose(1.5, 0.0), 0.5)[1, 3] == 0.0
 
 
-def test_a_turning_tables_target_is_predicted_on_its_arc():
-    """A table turning at 0.25 rad/s carries its target on an arc: the prediction follows the
-    arc (a line through the last 2.6 s trails the turn by centimetres), whatever the object's
-    own yaw does (a rolling ball's); a jittered target on a straight path keeps the line."""
-    from devigrasp.policies.classical.motion import TargetMotion
-    from devigrasp.sim.motion import TableMotion, TablePath
-
-    path = TablePath(TableMotion(vy=0.12, omega=0.25), 1.5, 0.0)
-    offset = np.array([-0.1, 0.05])
-    truth = []
-    for _ in range(60):
-        c, s = math.cos(path.yaw), math.sin(path.yaw)
-        p = np.array([path.x, path.y]) + np.array([[c, -s], [s, c]]) @ offset
-        truth.append(_pose(p[0], p[1], path.yaw))
-        for _ in range(16):
-            path.advance(0.01)
-    rng = np.random.default_rng(0)
-    arc, line, rolling, straight = TargetMotion(), TargetMotion(min_turn=np.inf), TargetMotion(), TargetMotion()
-    for k in range(20):
-        arc.update(0.16 * k, truth[k])
-        line.update(0.16 * k, truth[k])
-        spun = truth[k].copy()
-        spun[:3, :3] = _pose(0, 0, float(rng.uniform(-math.pi, math.pi)))[:3, :3]
-        rolling.update(0.16 * k, spun)
-        e = rng.normal(0.0, 0.01, 2)
-        straight.update(0.16 * k, _pose(1.5 + e[0], 0.1 * 0.16 * k + e[1], 0.2 * 0.16 * k))
-    assert arc.moving and arc.turning and not line.turning and rolling.turning
-    assert abs(arc.turn_rate - 0.25) < 0.01
-    assert straight.moving and not straight.turning
-    now = truth[19]
-    for steps, tol_arc, min_line in ((2, 0.002, 0.004), (19, 0.004, 0.05)):
-        want = truth[19 + steps][:2, 3]
-        err_arc = np.linalg.norm(arc.predict(now, 0.16 * steps)[:2, 3] - want)
-        err_rolling = np.linalg.norm(rolling.predict(now, 0.16 * steps)[:2, 3] - want)
-        err_line = np.linalg.norm(line.predict(now, 0.16 * steps)[:2, 3] - want)
-        assert max(err_arc, err_rolling) < tol_arc < min_line < err_line, (steps, err_arc, err_rolling, err_line)
-    # the velocity is the one of now (the carried point's: the centre's plus ω × the offset),
-    # not the window's average
-    c, s = math.cos(path_yaw := math.atan2(now[1, 0], now[0, 0])), math.sin(path_yaw)
-    r = np.array([[c, -s], [s, c]]) @ offset
-    v_now = np.array([-s * 0.12, c * 0.12]) + 0.25 * np.array([-r[1], r[0]])
-    np.testing.assert_allclose(arc.velocity[:2], v_now, atol=0.003)
-
-
 def test_a_plan_rides_the_tables_carry_not_the_objects_roll():
     """A moving target's plan rides the frame the table carries the object in (position and
     yaw): a handle the jaws nudge into a roll leaves the grasp where it was."""

@@ -14,8 +14,7 @@ target no camera has a line of sight to (the open jaws stand in front of it:
 ``occluded_max_age`` steps; a ``retreat`` backs off to a fixed pose and needs no target.
 
 **A moving target** (a table that moves, DQ-Bench; ``TargetMotion``): the approach heads for
-where the target will be when the base gets there (on the arc a turning table carries it on,
-``TargetMotion.turning``); from the align on, the base keeps pace
+where the target will be when the base gets there; from the align on, the base keeps pace
 (holding the target where it was when the grasp was planned), the plan's pre-grasp and grasp
 poses ride with the object's position and yaw (what the table carries; not a nudged object's
 roll), and the hand's goal leads it by ``motion_lead``. As the table turns, the candidate's
@@ -575,12 +574,8 @@ class ClassicalGraspPolicy:
         if T_obj is not None and not holding_phase:
             self._estimate_now = T_obj
             # the motion fit reads the views' own measurements, not the estimate: an estimate
-            # converging on a still target drifts for seconds, the measurements do not. It
-            # pauses in a moving target's final advance: the jaws push the object there, and
-            # its path says nothing of the table's
-            if self.phase == Phase.GRASP and self.motion.moving_seen:
-                pass  # the fit keeps what it had
-            elif self.estimator is None:
+            # converging on a still target drifts for seconds, the measurements do not
+            if self.estimator is None:
                 self.motion.update(obs.time, T_obj)
             elif self.target.measured is not None:
                 T_meas = T_obj.copy()
