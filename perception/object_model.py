@@ -116,7 +116,8 @@ class ObjectModel:
     height: float = field(init=False, repr=False)
     radius: float = field(init=False, repr=False)
     _grid: np.ndarray = field(init=False, repr=False)
-    _flat: tuple = field(init=False, repr=False)
+    _flat: np.ndarray = field(init=False, repr=False)
+    _flat_sdf: np.ndarray = field(init=False, repr=False)
     _heights: np.ndarray = field(init=False, repr=False)
     _origin: np.ndarray = field(init=False, repr=False)
     _samples: np.ndarray = field(init=False, repr=False)
@@ -173,7 +174,9 @@ class ObjectModel:
         if not any(o.any() for o in filled):
             raise PoseError(f"model {self.name!r} has no closed cross-section: is it a surface mesh with faces?")
         set_(self, "_grid", grid)
-        set_(self, "_flat", tuple(np.ascontiguousarray(grid[..., j]).reshape(-1).astype(np.float64) for j in range(3)))
+        # (cells, 3) rows [sdf, d/dx, d/dy]: one gather reads a cell's three channels
+        set_(self, "_flat", np.ascontiguousarray(grid.reshape(-1, 3), dtype=np.float64))
+        set_(self, "_flat_sdf", np.ascontiguousarray(self._flat[:, 0]))
         set_(self, "_heights", heights)
         set_(self, "_origin", np.array([x0, y0]))
         surface = _sample_surface(V, self.faces, spacing=0.002)
@@ -243,30 +246,63 @@ class ObjectModel:
     def _lookup(self, q: np.ndarray, k: np.ndarray, grad: bool = True) -> np.ndarray:
         """(N, 3) [sdf, d/dx, d/dy] (``grad``) or (N, 1) [sdf] at object-frame points q (N, 2)
         in slices k (N,), bilinear; outside the grid, the edge value plus the distance to it."""
-        S, ny, nx, _ = self._grid.shape
-        fx = (q[:, 0] - self._origin[0]) * (1.0 / _CELL)
-        fy = (q[:, 1] - self._origin[1]) * (1.0 / _CELL)
+        cells = self._cells(q[:, 0], q[:, 1], k)
+        if not grad:
+            return self._sdf_at(cells)[:, None]
+        out = self._bilinear(self._flat, cells)
+        if cells[2] is not None:
+            out[:, 0] += cells[2]
+        return out
+
+    def _slice_base(self, k: np.ndarray) -> np.ndarray:
+        """Flat index of the first cell of each point's slice k (for ``_cells``)."""
+        _, ny, nx, _ = self._grid.shape
+        return np.asarray(k, np.int64) * (ny * nx)
+
+    def _cells(self, qx: np.ndarray, qy: np.ndarray, k: np.ndarray, kbase: np.ndarray | None = None):
+        """The four grid cells around object-frame points (qx, qy) in slices k (``kbase``:
+        their ``_slice_base``, if known), their bilinear weights, and the distance [m] of each
+        point outside the grid (None when all are in)."""
+        _, ny, nx, _ = self._grid.shape
+        fx = (qx - self._origin[0]) * (1.0 / _CELL)
+        fy = (qy - self._origin[1]) * (1.0 / _CELL)
         cx = np.minimum(np.maximum(fx, 0.0), nx - 1.001)
         cy = np.minimum(np.maximum(fy, 0.0), ny - 1.001)
         ix = cx.astype(np.int64)
         iy = cy.astype(np.int64)
         tx = cx - ix
         ty = cy - iy
-        base = (k * ny + iy) * nx + ix
-        w00 = (1 - tx) * (1 - ty)
-        w01 = tx * (1 - ty)
-        w10 = (1 - tx) * ty
-        w11 = tx * ty
+        base = (self._slice_base(k) if kbase is None else kbase) + iy * nx + ix
+        ux, uy = 1 - tx, 1 - ty
+        w = (ux * uy, tx * uy, ux * ty, tx * ty)
         idx = (base, base + 1, base + nx, base + nx + 1)
-        chans = self._flat if grad else self._flat[:1]
-        out = np.empty((len(q), len(chans)))
-        for j, ch in enumerate(chans):
-            out[:, j] = (w00 * ch.take(idx[0]) + w01 * ch.take(idx[1]) + w10 * ch.take(idx[2])
-                         + w11 * ch.take(idx[3]))
         ex, ey = fx - cx, fy - cy
-        if ex.any() or ey.any():
-            out[:, 0] += np.hypot(ex, ey) * _CELL
+        outside = np.hypot(ex, ey) * _CELL if (ex.any() or ey.any()) else None
+        return idx, w, outside
+
+    def _sdf_at(self, cells, rows=None) -> np.ndarray:
+        """(N,) signed distance at the points of ``_cells`` (only ``rows`` of them if given)."""
+        idx, w, outside = cells
+        if rows is not None:
+            idx, w = [i[rows] for i in idx], [x[rows] for x in w]
+            outside = None if outside is None else outside[rows]
+        ch = self._flat_sdf
+        out = w[0] * ch.take(idx[0]) + w[1] * ch.take(idx[1]) + w[2] * ch.take(idx[2]) + w[3] * ch.take(idx[3])
+        if outside is not None:
+            out += outside
         return out
+
+    def _grad_at(self, cells, rows) -> np.ndarray:
+        """(R, 3) [sdf without the outside term, d/dx, d/dy] at ``rows`` of the points of
+        ``_cells``; callers read the gradient columns."""
+        idx, w, _ = cells
+        return self._bilinear(self._flat, ([i[rows] for i in idx], [x[rows] for x in w], None))
+
+    @staticmethod
+    def _bilinear(table: np.ndarray, cells) -> np.ndarray:
+        idx, w, _ = cells
+        return (w[0][:, None] * table.take(idx[0], axis=0) + w[1][:, None] * table.take(idx[1], axis=0)
+                + w[2][:, None] * table.take(idx[2], axis=0) + w[3][:, None] * table.take(idx[3], axis=0))
 
 
 def _sample_surface(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:

@@ -173,6 +173,9 @@ class _Fit:
 
     def _set(self, idx, W, k, delta, ray, n_hit):
         self.W, self.k, self.delta = W[idx], k[idx], delta[idx]
+        self._kbase = self.model._slice_base(self.k)
+        self._Wc = (np.ascontiguousarray(self.W[:, 0]), np.ascontiguousarray(self.W[:, 1]))
+        self._last = None  # (x, r, J) where the last solve ended
         self.ray = ray[idx[:n_hit]]
         self.n_hit = n_hit
         # target-ray entries grouped by ray (they come sorted by ray id)
@@ -208,18 +211,27 @@ class _Fit:
         return out
 
     def _q(self, W, x):
+        """Object-frame xy of world points at the pose x: (W0, W1) columns or an (N, ≥2) array."""
         c, s = math.cos(x[2]), math.sin(x[2])
-        a0, a1 = W[:, 0] - x[0], W[:, 1] - x[1]
+        W0, W1 = W if isinstance(W, tuple) else (W[:, 0], W[:, 1])
+        a0, a1 = W0 - x[0], W1 - x[1]
         return c * a0 + s * a1, -s * a0 + c * a1, c, s
 
     def _sdf(self, x):
-        q0, q1, _, _ = self._q(self.W, x)
-        return self.model._lookup(np.column_stack([q0, q1]), self.k, grad=False)[:, 0]
+        q0, q1, _, _ = self._q(self._Wc, x)
+        return self.model._sdf_at(self.model._cells(q0, q1, self.k, self._kbase))
 
     def residuals(self, x, jac: bool = False):
-        q0, q1, c, s = self._q(self.W, x)
-        g = self.model._lookup(np.column_stack([q0, q1]), self.k, grad=jac)
-        sd = g[:, 0]
+        """Robust residuals at ``x`` (and their Jacobian with ``jac``)."""
+        ev = self._evaluate(x)
+        return (ev[0], self._jacobian(ev)) if jac else ev[0]
+
+    def _evaluate(self, x):
+        """The weighted residuals at ``x`` and what their Jacobian needs: a trial step of the
+        solver that is rejected never pays for the gradient."""
+        q0, q1, c, s = self._q(self._Wc, x)
+        cells = self.model._cells(q0, q1, self.k, self._kbase)
+        sd = self.model._sdf_at(cells)
         r = self.sign * sd + self.delta
         nh = self.n_hit
         if nh:
@@ -232,43 +244,57 @@ class _Fit:
         else:
             rows = np.arange(len(sd))
         r = np.maximum(r[rows], 0.0)
-        if jac:
-            gx, gy = g[rows, 1], g[rows, 2]
-            # ∂q/∂px = (−c, s), ∂q/∂py = (−s, −c), ∂q/∂yaw = (q1, −q0)
-            sg = (self.sign[rows] * (r > 0))[:, None]
-            J = sg * np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * q1[rows] - gy * q0[rows]])
+        surf = None
         if len(self.sP):
             p0, p1, _, _ = self._q(self.sP, x)
             q3 = np.column_stack([p0, p1, self.sP[:, 2]])
             dist, nn = self.model._tree.query(q3)
-            r = np.concatenate([r, dist])
-            if jac:
-                n = (q3[:, :2] - self.model._surface[nn, :2]) / np.maximum(dist, 1e-9)[:, None]
-                gx, gy = n[:, 0], n[:, 1]
-                J = np.vstack([J, np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * p1 - gy * p0])])
+            surf = (p0, p1, q3, dist, nn)
+            rr = np.concatenate([r, dist])
+        else:
+            rr = r
         # Cauchy weights: sqrt(w) scales both residual and Jacobian
-        w = 1.0 / np.sqrt(1.0 + (r / _ROBUST_SCALE) ** 2)
-        if not jac:
-            return r * w
+        w = 1.0 / np.sqrt(1.0 + (rr / _ROBUST_SCALE) ** 2)
+        return rr * w, (q0, q1, c, s, cells, rows, r, surf, w)
+
+    def _jacobian(self, ev) -> np.ndarray:
+        q0, q1, c, s, cells, rows, r, surf, w = ev[1]
+        # the gradient only where a residual is read: one entry per target ray
+        g = self.model._grad_at(cells, rows)
+        gx, gy = g[:, 1], g[:, 2]
+        # ∂q/∂px = (−c, s), ∂q/∂py = (−s, −c), ∂q/∂yaw = (q1, −q0)
+        sg = (self.sign[rows] * (r > 0))[:, None]
+        J = sg * np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * q1[rows] - gy * q0[rows]])
+        if surf is not None:
+            p0, p1, q3, dist, nn = surf
+            n = (q3[:, :2] - self.model._surface[nn, :2]) / np.maximum(dist, 1e-9)[:, None]
+            gx, gy = n[:, 0], n[:, 1]
+            J = np.vstack([J, np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * p1 - gy * p0])])
         J = J * w[:, None]
-        return r * w, (J[:, :2] if self.free_yaw else J)
+        return J[:, :2] if self.free_yaw else J
 
     def solve(self, x0, iters: int = 10):
         x = np.array(x0, float)
-        r, J = self.residuals(x, jac=True)
+        last = self._last
+        if last is not None and np.array_equal(last[0], x):
+            r, J = last[1], last[2]  # a second solve from where the first one ended
+        else:
+            r, J = self.residuals(x, jac=True)
         cost = float(r @ r)
         lam = 1e-3
         scale = np.array([1.0, 1.0, max(self.model.radius, 0.02)])[: J.shape[1]]
+        eye = 1e-9 * np.eye(J.shape[1])
         for _ in range(iters):
             Js = J / scale  # yaw in metres of arc at the rim: a balanced problem
             A = Js.T @ Js
             g = Js.T @ r
             improved = False
             for _ in range(6):
-                dx = -np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(len(g))), g) / scale
+                dx = -np.linalg.solve(A + lam * (np.diag(np.diag(A)) + eye), g) / scale
                 xn = x.copy()
                 xn[: len(dx)] += dx
-                rn, Jn = self.residuals(xn, jac=True)
+                ev = self._evaluate(xn)
+                rn = ev[0]
                 cn = float(rn @ rn)
                 if cn < cost:
                     improved = True
@@ -276,10 +302,11 @@ class _Fit:
                 lam *= 8.0
             if not improved:
                 break
-            x, cost, r, J = xn, cn, rn, Jn
+            x, cost, r, J = xn, cn, rn, self._jacobian(ev)
             lam = max(lam / 4.0, 1e-6)
             if np.abs(dx[:2]).max() < 2e-4 and (len(dx) < 3 or abs(dx[2]) < 2e-3):
                 break
+        self._last = (x, r, J)
         return x, cost
 
     def information(self, x) -> np.ndarray:
@@ -287,9 +314,11 @@ class _Fit:
         read to a pixel's footprint."""
         if len(self.k) == 0:
             return np.zeros((3, 3))
-        q0, q1, c, s = self._q(self.W, x)
-        g = self.model._lookup(np.column_stack([q0, q1]), self.k)
-        sd, gx, gy = g[:, 0], g[:, 1], g[:, 2]
+        q0, q1, c, s = self._q(self._Wc, x)
+        cells = self.model._cells(q0, q1, self.k, self._kbase)
+        sd = self.model._sdf_at(cells)
+        g = self.model._grad_at(cells, slice(None))
+        gx, gy = g[:, 1], g[:, 2]
         J = np.column_stack([-gx * c + gy * s, -gx * s - gy * c, gx * q1 - gy * q0])
         near = np.abs(sd) < 3 * self.delta
         Jw = J[near] / (2 * self.delta[near])[:, None]
