@@ -87,20 +87,28 @@ class DLSArmIK:
 
     def iterate(self, q, T_goal) -> tuple[np.ndarray, np.ndarray]:
         """One DLS step from ``q`` toward ``T_goal`` (arm-base frame). Returns (new q, error)."""
-        e = self.error(q, T_goal)
-        J = self.arm.jacobian(q)
+        return self._iterate(np.asarray(q, float), self.arm.pin.SE3(np.asarray(T_goal, float)))
+
+    def _iterate(self, q: np.ndarray, G) -> tuple[np.ndarray, np.ndarray]:
+        arm, pin = self.arm, self.arm.pin
+        # one kinematics pass serves the pose and the Jacobian (the same placements as ``fk``)
+        pin.computeJointJacobians(arm.model, arm.data, q)
+        pin.updateFramePlacements(arm.model, arm.data)
+        e = pin.log6(arm.T_world_base.actInv(arm.data.oMf[arm.ee_id]).actInv(G)).vector
+        J = pin.getFrameJacobian(arm.model, arm.data, arm.ee_id, pin.LOCAL)
         dq = J.T @ np.linalg.solve(J @ J.T + self.lam**2 * np.eye(6), e)
         n = np.abs(dq).max()
         if n > self.max_dq:
             dq *= self.max_dq / n
-        return np.clip(q + self.step_size * dq, self.arm.lower, self.arm.upper), e
+        return np.clip(q + self.step_size * dq, arm.lower, arm.upper), e
 
     def solve(self, T_goal, q0, iters: int = 100, tol: float = 1e-4) -> tuple[np.ndarray, list[float]]:
         """Iterate up to ``iters`` times; returns (q, history of ‖e‖)."""
         q = np.asarray(q0, float).copy()
+        G = self.arm.pin.SE3(np.asarray(T_goal, float))
         hist = []
         for _ in range(iters):
-            q, e = self.iterate(q, T_goal)
+            q, e = self._iterate(q, G)
             hist.append(float(np.linalg.norm(e)))
             if hist[-1] < tol:
                 break
