@@ -85,11 +85,11 @@ class GraspPlanner:
         T_ab_inv = np.linalg.inv(obs.arm_base_world)
         ee = obs.ee_pose_arm_base[:3, 3]
         goal_rpy = np.asarray(obs.ee_goal[3:], float)
-        best = None
         # the model's symmetric equivalents of the estimated yaw (one for the oracle's pose)
         yaws = [0.0] if self.uncertainty is None else equivalent_yaws(self.symmetry)
         if only is not None:
             yaws = [only[1]]
+        cands = []
         for dyaw in yaws:
             Tz = np.eye(4)
             Tz[:3, :3] = rpy_to_matrix(0.0, 0.0, dyaw)
@@ -117,23 +117,25 @@ class GraspPlanner:
                          + self.cfg.w_clear * clear + self.cfg.w_near * near + self.cfg.w_turn * turn
                          + self.cfg.w_com * float(self.com_term[i]))
                 score += prof.tilt_weight * prof.tilt_score(-approach[2]) - (0.0 if feasible else 1.0)
-                if best is not None and score <= best[0]:
-                    continue
-                q = self.reach(T_gp, self.q_home)
-                if q is None:
-                    continue
-                # the full back-off first; a shorter one where the full one is out of reach
-                # (a top-down pre-grasp above a high table: the arm cannot point down there)
-                for off in (self.cfg.pregrasp_offset, self.cfg.pregrasp_offset_min, self.cfg.pregrasp_offset_last):
-                    pre = T_gp.copy()
-                    pre[:3, 3] -= off * approach
-                    if self.reach(pre, q) is not None:
-                        break
-                else:
-                    continue
-                T_w = obs.arm_base_world
-                best = (score, T_w @ T_gp, T_w @ pre, width, i, dyaw, q)
-        return best
+                cands.append((score, T_gp, approach, width, i, dyaw))
+        # the IK only from the best score down: the first candidate that reaches is the best
+        # one that does (the earliest of equal scores: the sort is stable)
+        for score, T_gp, approach, width, i, dyaw in sorted(cands, key=lambda c: -c[0]):
+            q = self.reach(T_gp, self.q_home)
+            if q is None:
+                continue
+            # the full back-off first; a shorter one where the full one is out of reach
+            # (a top-down pre-grasp above a high table: the arm cannot point down there)
+            for off in (self.cfg.pregrasp_offset, self.cfg.pregrasp_offset_min, self.cfg.pregrasp_offset_last):
+                pre = T_gp.copy()
+                pre[:3, 3] -= off * approach
+                if self.reach(pre, q) is not None:
+                    break
+            else:
+                continue
+            T_w = obs.arm_base_world
+            return (score, T_w @ T_gp, T_w @ pre, width, i, dyaw, q)
+        return None
 
     def plan_first(self, obs: StepObservation, T_obj: np.ndarray, key: tuple | None, full: bool = True):
         """The candidate ``key`` = (index, yaw_flip) if it reaches (hysteresis: no hopping
