@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from . import _validate as _v
 from .descriptor import DEFAULT_CONFIG, DescriptorConfig, ViewObservation, describe_view
@@ -404,6 +403,9 @@ class KalmanEstimator(Estimator):
         super().__init__(**kw)
 
     def _reset(self) -> None:
+        # imported here: filterpy pulls in scipy.stats (~1.5 s), which no other estimator needs
+        from filterpy.kalman import KalmanFilter
+
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.H = self._H.copy()
         self.kf = kf
