@@ -61,11 +61,10 @@ def _as_model(cls, m):
     tables rebuilt the way that checkout's constructor builds them)."""
     n = object.__new__(cls)
     n.__dict__.update(m.__dict__)
-    fields = cls.__dataclass_fields__
-    if "_flat_sdf" in fields:
+    if "_flat_sdf" in cls.__dataclass_fields__:  # from 9ffa46e: one (cells, 3) table
         object.__setattr__(n, "_flat", np.ascontiguousarray(m._grid.reshape(-1, 3), dtype=np.float64))
         object.__setattr__(n, "_flat_sdf", np.ascontiguousarray(n._flat[:, 0]))
-    else:
+    else:  # before 9ffa46e: one flat table a channel
         object.__setattr__(n, "_flat", tuple(np.ascontiguousarray(m._grid[..., j]).reshape(-1).astype(np.float64)
                                              for j in range(3)))
     return n
