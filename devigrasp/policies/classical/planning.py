@@ -148,7 +148,9 @@ class GraspPlanner:
     def reach(self, T_goal, q0):
         """Joint angles that put the grasp point on ``T_goal`` (arm-base frame) within 1 cm /
         0.1 rad, solved from ``q0`` and then from home; None if neither reaches."""
-        for seed in (q0, self.q_home):
+        q0 = np.asarray(q0, float)
+        # from home once: the solve is deterministic, a second try from the same seed fails alike
+        for seed in ((q0,) if np.array_equal(q0, self.q_home) else (q0, self.q_home)):
             q, hist = self.ik.solve(T_goal, seed, iters=60, tol=1e-3)
             e = self.ik.error(q, T_goal)
             if np.linalg.norm(e[:3]) < 0.01 and np.linalg.norm(e[3:]) < 0.1:
