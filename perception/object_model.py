@@ -280,12 +280,9 @@ class ObjectModel:
         outside = np.hypot(ex, ey) * _CELL if (ex.any() or ey.any()) else None
         return idx, w, outside
 
-    def _sdf_at(self, cells, rows=None) -> np.ndarray:
-        """(N,) signed distance at the points of ``_cells`` (only ``rows`` of them if given)."""
+    def _sdf_at(self, cells) -> np.ndarray:
+        """(N,) signed distance at the points of ``_cells``."""
         idx, w, outside = cells
-        if rows is not None:
-            idx, w = [i[rows] for i in idx], [x[rows] for x in w]
-            outside = None if outside is None else outside[rows]
         ch = self._flat_sdf
         out = w[0] * ch.take(idx[0]) + w[1] * ch.take(idx[1]) + w[2] * ch.take(idx[2]) + w[3] * ch.take(idx[3])
         if outside is not None:
@@ -293,8 +290,8 @@ class ObjectModel:
         return out
 
     def _grad_at(self, cells, rows) -> np.ndarray:
-        """(R, 3) [sdf without the outside term, d/dx, d/dy] at ``rows`` of the points of
-        ``_cells``; callers read the gradient columns."""
+        """(R, 3) bilinear [sdf, d/dx, d/dy] at ``rows`` of the points of ``_cells``, without
+        the outside term: for the gradient columns."""
         idx, w, _ = cells
         return self._bilinear(self._flat, ([i[rows] for i in idx], [x[rows] for x in w], None))
 
