@@ -14,6 +14,7 @@ are tracked by the whole-body QP's arm joint task instead of an end-effector tas
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -72,11 +73,21 @@ class DLSArmIK:
     [rad])."""
 
     def __init__(self, arm: ArmKinematics, lam: float = 0.05, step: float = 1.0, max_dq: float = 0.2):
-        if lam < 0:
-            raise ConfigError(f"DLS damping λ must be >= 0, got {lam}")
         if not 0 < step <= 1:
             raise ConfigError(f"DLS step α must be in (0, 1], got {step}")
         self.arm, self.lam, self.step_size, self.max_dq = arm, lam, step, max_dq
+
+    @property
+    def lam(self) -> float:
+        """The damping λ."""
+        return self._lam
+
+    @lam.setter
+    def lam(self, lam: float) -> None:
+        if lam < 0:
+            raise ConfigError(f"DLS damping λ must be >= 0, got {lam}")
+        self._lam = lam
+        self._damping = lam**2 * np.eye(6)
 
     def error(self, q, T_goal) -> np.ndarray:
         """Local 6-D error ``log6(T_ee⁻¹ T_goal)`` ([m], [rad])."""
@@ -96,7 +107,7 @@ class DLSArmIK:
         pin.updateFramePlacements(arm.model, arm.data)
         e = pin.log6(arm.T_world_base.actInv(arm.data.oMf[arm.ee_id]).actInv(G)).vector
         J = pin.getFrameJacobian(arm.model, arm.data, arm.ee_id, pin.LOCAL)
-        dq = J.T @ np.linalg.solve(J @ J.T + self.lam**2 * np.eye(6), e)
+        dq = J.T @ np.linalg.solve(J @ J.T + self._damping, e)
         n = np.abs(dq).max()
         if n > self.max_dq:
             dq *= self.max_dq / n
@@ -109,7 +120,7 @@ class DLSArmIK:
         hist = []
         for _ in range(iters):
             q, e = self._iterate(q, G)
-            hist.append(float(np.linalg.norm(e)))
+            hist.append(math.sqrt(float(e @ e)))  # ‖e‖, as np.linalg.norm computes it
             if hist[-1] < tol:
                 break
         return q, hist
