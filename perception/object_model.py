@@ -174,7 +174,7 @@ class ObjectModel:
         if not any(o.any() for o in filled):
             raise PoseError(f"model {self.name!r} has no closed cross-section: is it a surface mesh with faces?")
         set_(self, "_grid", grid)
-        # (cells, 3) rows [sdf, d/dx, d/dy]: one gather reads a cell's three channels
+        # (cells, 3) rows [sdf, d/dx, d/dy] for the gradient; the sdf alone for the distance
         set_(self, "_flat", np.ascontiguousarray(grid.reshape(-1, 3), dtype=np.float64))
         set_(self, "_flat_sdf", np.ascontiguousarray(self._flat[:, 0]))
         set_(self, "_heights", heights)
@@ -241,18 +241,7 @@ class ObjectModel:
         xy = np.asarray(xy, float).reshape(-1, 2)
         h = np.asarray(h, float).reshape(-1)
         k = np.clip(np.searchsorted(self._heights, h), 0, len(self._heights) - 1)
-        return self._lookup(xy, k)[:, 0]
-
-    def _lookup(self, q: np.ndarray, k: np.ndarray, grad: bool = True) -> np.ndarray:
-        """(N, 3) [sdf, d/dx, d/dy] (``grad``) or (N, 1) [sdf] at object-frame points q (N, 2)
-        in slices k (N,), bilinear; outside the grid, the edge value plus the distance to it."""
-        cells = self._cells(q[:, 0], q[:, 1], k)
-        if not grad:
-            return self._sdf_at(cells)[:, None]
-        out = self._bilinear(self._flat, cells)
-        if cells[2] is not None:
-            out[:, 0] += cells[2]
-        return out
+        return self._sdf_at(self._cells(xy[:, 0], xy[:, 1], k))
 
     def _slice_base(self, k: np.ndarray) -> np.ndarray:
         """Flat index of the first cell of each point's slice k (for ``_cells``)."""
@@ -291,15 +280,12 @@ class ObjectModel:
 
     def _grad_at(self, cells, rows) -> np.ndarray:
         """(R, 3) bilinear [sdf, d/dx, d/dy] at ``rows`` of the points of ``_cells``, without
-        the outside term: for the gradient columns."""
+        the outside term: for the gradient columns (one gather reads a cell's three channels)."""
         idx, w, _ = cells
-        return self._bilinear(self._flat, ([i[rows] for i in idx], [x[rows] for x in w], None))
-
-    @staticmethod
-    def _bilinear(table: np.ndarray, cells) -> np.ndarray:
-        idx, w, _ = cells
-        return (w[0][:, None] * table.take(idx[0], axis=0) + w[1][:, None] * table.take(idx[1], axis=0)
-                + w[2][:, None] * table.take(idx[2], axis=0) + w[3][:, None] * table.take(idx[3], axis=0))
+        t = self._flat
+        i0, i1, i2, i3 = (i[rows] for i in idx)
+        w0, w1, w2, w3 = (x[rows][:, None] for x in w)
+        return w0 * t.take(i0, axis=0) + w1 * t.take(i1, axis=0) + w2 * t.take(i2, axis=0) + w3 * t.take(i3, axis=0)
 
 
 def _sample_surface(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
