@@ -49,9 +49,12 @@ class ArmKinematics:
 
     def fk(self, q) -> np.ndarray:
         """4×4 pose of the end-effector in the arm-base frame."""
-        pin = self.pin
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
-        return (self.T_world_base.actInv(self.data.oMf[self.ee_id])).homogeneous
+        self.pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        return self._ee_in_base().homogeneous
+
+    def _ee_in_base(self):
+        """The end-effector's SE3 in the arm-base frame from the frame placements last computed."""
+        return self.T_world_base.actInv(self.data.oMf[self.ee_id])
 
     def jacobian(self, q) -> np.ndarray:
         """6×6 local (end-effector frame) Jacobian ``[v; ω]``."""
@@ -91,10 +94,9 @@ class DLSArmIK:
 
     def error(self, q, T_goal) -> np.ndarray:
         """Local 6-D error ``log6(T_ee⁻¹ T_goal)`` ([m], [rad])."""
-        pin = self.arm.pin
-        T = pin.SE3(self.arm.fk(q))
-        G = pin.SE3(np.asarray(T_goal, float))
-        return pin.log6(T.actInv(G)).vector
+        arm = self.arm
+        arm.pin.framesForwardKinematics(arm.model, arm.data, np.asarray(q, float))
+        return arm.pin.log6(arm._ee_in_base().actInv(arm.pin.SE3(np.asarray(T_goal, float)))).vector
 
     def iterate(self, q, T_goal) -> tuple[np.ndarray, np.ndarray]:
         """One DLS step from ``q`` toward ``T_goal`` (arm-base frame). Returns (new q, error)."""
@@ -105,7 +107,7 @@ class DLSArmIK:
         # one kinematics pass serves the pose and the Jacobian (the same placements as ``fk``)
         pin.computeJointJacobians(arm.model, arm.data, q)
         pin.updateFramePlacements(arm.model, arm.data)
-        e = pin.log6(arm.T_world_base.actInv(arm.data.oMf[arm.ee_id]).actInv(G)).vector
+        e = pin.log6(arm._ee_in_base().actInv(G)).vector
         J = pin.getFrameJacobian(arm.model, arm.data, arm.ee_id, pin.LOCAL)
         dq = J.T @ np.linalg.solve(J @ J.T + self._damping, e)
         n = np.abs(dq).max()
