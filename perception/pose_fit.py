@@ -170,6 +170,7 @@ class _Fit:
         self._set(np.concatenate([order, np.flatnonzero(~hit)]), W, k, delta, ray, order.size)
         # target depth points (x, y, height above the support): they lie on the surface
         self.sP = np.concatenate([p.surface for p in parts]) if parts else np.zeros((0, 3))
+        self._sPc = (np.ascontiguousarray(self.sP[:, 0]), np.ascontiguousarray(self.sP[:, 1]))
 
     def _set(self, idx, W, k, delta, ray, n_hit):
         self.W, self.k, self.delta = W[idx], k[idx], delta[idx]
@@ -211,10 +212,9 @@ class _Fit:
         return out
 
     def _q(self, W, x):
-        """Object-frame xy of world points at the pose x: (W0, W1) columns or an (N, ≥2) array."""
+        """Object-frame xy of world points, given as (x, y) columns, at the pose x."""
         c, s = math.cos(x[2]), math.sin(x[2])
-        W0, W1 = W if isinstance(W, tuple) else (W[:, 0], W[:, 1])
-        a0, a1 = W0 - x[0], W1 - x[1]
+        a0, a1 = W[0] - x[0], W[1] - x[1]
         return c * a0 + s * a1, -s * a0 + c * a1, c, s
 
     def _sdf(self, x):
@@ -246,7 +246,7 @@ class _Fit:
         r = np.maximum(r[rows], 0.0)
         surf = None
         if len(self.sP):
-            p0, p1, _, _ = self._q(self.sP, x)
+            p0, p1, _, _ = self._q(self._sPc, x)
             q3 = np.column_stack([p0, p1, self.sP[:, 2]])
             dist, nn = self.model._tree.query(q3)
             surf = (p0, p1, q3, dist, nn)
