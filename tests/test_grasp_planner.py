@@ -9,7 +9,7 @@ import pytest
 
 from devigrasp.grasps import grasps_for
 from devigrasp.policies.classical.config import ClassicalConfig
-from devigrasp.policies.classical.geometry import pose
+from devigrasp.policies.classical.geometry import equivalent_yaws, pose
 from devigrasp.policies.classical.planning import GraspPlanner
 from devigrasp.sim.objects import resolve_object
 from devigrasp.task.grasp_task import object_model
@@ -48,8 +48,6 @@ def test_the_plan_is_the_best_scored_candidate_that_reaches(name, uncertainty, r
     plan = planner.plan(obs, T_obj)
     n_search = len(calls)
     # the scan: every candidate on its own (``only``), the best score, the first of equal ones
-    from devigrasp.policies.classical.geometry import equivalent_yaws
-
     yaws = [0.0] if uncertainty is None else equivalent_yaws(planner.symmetry)
     each = [planner.plan(obs, T_obj, only=(i, y)) for y in yaws for i in range(len(planner.grasps.widths))
             if (i, y) not in planner.excluded]
