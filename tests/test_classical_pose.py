@@ -78,6 +78,17 @@ def test_phase_steps_count_every_step_of_an_episode():
     assert out.one_shot is False  # 12 steps: no success, so not a one-shot success
 
 
+def test_a_moving_episode_records_how_deep_the_table_reached_into_the_robot():
+    from devigrasp.bench.episode import make_policy, run_task_episode
+
+    still = run_task_episode(get_task("flat", "none", "ball_050"), make_policy("oracle"), 4,
+                             object_name="ball_050", max_steps=3)
+    moving = run_task_episode(get_task("flat", "none", "ball_050", motion="dq1"), make_policy("oracle"), 4,
+                              object_name="ball_050", max_steps=3)
+    assert still.table_overlap_m is None
+    assert moving.table_overlap_m == 0.0  # 3 steps into the walk the table is still 1.5 m off
+
+
 def test_episode_results_refuse_phase_counts_beyond_the_episode():
     from devigrasp.bench.spec import EpisodeResult
 

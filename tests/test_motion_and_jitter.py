@@ -89,6 +89,30 @@ def test_same_seed_same_table_path_and_static_scenes_unchanged():
         b.close()
 
 
+def test_the_table_overlap_measures_how_deep_a_moving_table_reaches_into_the_robot():
+    """The moving table does not collide with the robot: ``table_overlap`` says how far it
+    passes into it (0 at the start, 1.5 m apart; the trunk's depth when the robot stands in it)."""
+    import pybullet as pb
+
+    moving, still = World(WorldConfig(motion="dq1")), World(WorldConfig())
+    try:
+        moving.reset(4)
+        still.reset(4)
+        assert moving.table_overlap() == 0.0 and still.table_overlap() == 0.0
+        for world in (moving, still):
+            x, y, _ = world.table_pose()
+            pos, quat = pb.getBasePositionAndOrientation(world.robot_id, physicsClientId=world.client)
+            # the trunk's front half inside the table's near face (0.3 m from its centre)
+            pb.resetBasePositionAndOrientation(world.robot_id, [x - 0.3, y, pos[2]], quat,
+                                               physicsClientId=world.client)
+        depth = moving.table_overlap()
+        assert 0.15 < depth < 0.7, depth
+        assert still.table_overlap() == 0.0  # a still table collides: nothing to measure
+    finally:
+        moving.close()
+        still.close()
+
+
 def test_bad_motions_name_the_valid_ones(capsys):
     with pytest.raises(BenchConfigError, match="valid motions: static, dq1, dq2"):
         BenchConfig(policies="oracle", levels="none", motions="dq3")

@@ -93,6 +93,9 @@ class EpisodeOutcome:
     """steps the policy spent in each of its phases (a policy with a ``phase``), else None"""
     one_shot: bool | None = None
     """succeeded without backing off (``bench.pose.OneShotTracker``)"""
+    table_overlap_m: float | None = None
+    """[m] a moving table: the deepest it reached into the robot (``GraspTask.table_overlap_m``);
+    None for a still one"""
 
     @property
     def pose(self) -> dict:
@@ -153,7 +156,8 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
     }
     return EpisodeOutcome(success, steps, reason, np.array(actions).reshape(-1, 9), timings,
                           list(getattr(policy, "log", [])), task.object_spec.name, task.object_spec.category,
-                          **pose.result(), phase_steps=phases or None, one_shot=shot.one_shot(success))
+                          **pose.result(), phase_steps=phases or None, one_shot=shot.one_shot(success),
+                          table_overlap_m=None if task.world.table_path is None else round(task.table_overlap_m, 4))
 
 
 def run_episode(spec, lean_contact: bool = False):
@@ -173,7 +177,8 @@ def run_episode(spec, lean_contact: bool = False):
     return EpisodeResult(
         success=out.success, steps=out.steps, failure_reason=out.failure_reason, actions=out.actions,
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,
-        extra={"log": out.log[-20:]}, **out.pose, phase_steps=out.phase_steps, one_shot=out.one_shot,
+        extra={"log": out.log[-20:], **({} if out.table_overlap_m is None else {"table_overlap_m": out.table_overlap_m})},
+        **out.pose, phase_steps=out.phase_steps, one_shot=out.one_shot,
     )
 
 

@@ -329,6 +329,16 @@ class World:
             return float(x), float(y), 0.0
         return self.table_path.x, self.table_path.y, self.table_path.yaw
 
+    def table_overlap(self) -> float:
+        """[m] how deep a moving table reaches into the robot now: the largest penetration
+        between the table and any robot link (0 when clear, and for a still table). A moving
+        table does not collide with the robot (it would shove it with unbounded force), so it
+        can pass into legs, trunk and arm: this measures how far."""
+        if self.table_path is None:
+            return 0.0
+        pts = pb.getClosestPoints(self.table_id, self.robot_id, 0.0, physicsClientId=self.client)
+        return max([0.0] + [-float(p[8]) for p in pts])
+
     def _standing_height(self, x: float, y: float, yaw: float) -> float:
         """Trunk z that puts the stand pose's feet on the highest terrain under them."""
         hips = np.array([[0.3455, -0.2], [0.3455, 0.2], [-0.3455, -0.2], [-0.3455, 0.2]])

@@ -187,6 +187,9 @@ class GraspTask:
         self.degrader: Degrader | None = None
         self.step_index = 0
         self.timings = {"physics_ms": 0.0, "control_ms": 0.0, "cameras_ms": 0.0}
+        self.table_overlap_m = 0.0
+        """[m] the deepest a moving table has reached into the robot this episode
+        (``World.table_overlap``, checked after every step); 0 for a still table"""
         self._goal = np.zeros(6)
         self._hold = 0
         self._obj_z0 = 0.0
@@ -244,6 +247,7 @@ class GraspTask:
         self.episode_seed = int(seed)
         self.degrader = Degrader(get_level(self.config.level), seed=int(seed))
         self.step_index = 0
+        self.table_overlap_m = 0.0
         self._hold = 0
         self._done = False
         for k in self.timings:
@@ -334,6 +338,8 @@ class GraspTask:
         for _ in range(self.config.ticks_per_step):
             self._tick()
         self.step_index += 1
+        if self.world.table_path is not None:
+            self.table_overlap_m = max(self.table_overlap_m, self.world.table_overlap())
         obs = self._observe()
         reason = self._failure(obs)
         if reason is None and len(self.bridge.faults) - n_faults >= self.config.ticks_per_step:
