@@ -180,6 +180,26 @@ def test_paired_and_phase_sections_keep_each_motion_apart():
                                                         ["tma", "difficult", "flat", "seen", "dq1", "60"]]
 
 
+def test_table_in_robot_counts_the_moving_episodes_the_table_reached_into_by_hand():
+    from devigrasp.bench.report import motion_section
+
+    depths = [0.0, 0.05, 0.0999, 0.10, 0.38]
+    moving = [dict(ep("thm", 0, i, i < 2, 120), motion="dq1", extra={"table_overlap_m": d})
+              for i, d in enumerate(depths)]
+    moving.append(dict(ep("thm", 0, 5, False, 150), motion="dq1"))  # older than the key: not counted
+    assert aggregate(moving)["table_in_robot"] == pytest.approx(40.0)  # 2 of the 5 that measured it
+    static = [ep("thm", 0, i, True, 100) for i in range(2)]
+    assert aggregate(static)["table_in_robot"] is None
+    rows = summarize(static + moving)
+    text = "\n".join(motion_section(rows))
+    assert "None In table ↓" not in text and "Difficult In table ↓" in text
+    assert "| thm | dq1 | 33.3 [10–70] | – | 120.0 | 40.0 |" in text, text
+    assert "| thm | static | 100.0 [34–100] | – | 100.0 | – |" in text, text
+    # records that never measured it keep the table as it was
+    old = "\n".join(motion_section(summarize([dict(r, extra={}) for r in moving])))
+    assert "In table" not in old
+
+
 # ------------------------------------------------------------------------------- pose error
 
 

@@ -42,8 +42,12 @@ DEFAULTS = {"motion": "static"}
 """Values of cell fields that records written before the field existed leave out."""
 
 SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "motion", "episodes", "SR", "SR_lo", "SR_hi", "AES", "ASTS", "AS_L1",
-                  "OSSR", "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
+                  "OSSR", "pose_err_mm", "yaw_err_deg", "pose_err_approach_mm", "table_in_robot")
 """Keys of a ``summary.json`` row, in order (DESIGN §8)."""
+
+TABLE_IN_ROBOT_M = 0.10
+"""[m] a moving table that reached this deep into the robot (records' ``extra.table_overlap_m``)
+counts in ``table_in_robot``: deeper than the front feet standing at its face."""
 
 POSE_METRICS = ("pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Summary keys that are the median of the episode record's key of the same name."""
@@ -113,7 +117,19 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         "AS_L1": float(np.mean(l1)) if l1 else None,
         "OSSR": _ossr(recs),
         **{k: _median(r.get(k) for r in ok) for k in POSE_METRICS},
+        "table_in_robot": _table_in_robot(ok),
     }
+
+
+def _table_in_robot(recs: Sequence[Mapping[str, Any]]) -> float | None:
+    """Episodes in which a moving table reached ``TABLE_IN_ROBOT_M`` or deeper into the robot
+    (the table does not collide with it), in percent of those that measured it; ``None`` when
+    none did (still tables, records older than the key)."""
+    depths = [(r.get("extra") or {}).get("table_overlap_m") for r in recs]
+    depths = [d for d in depths if d is not None]
+    if not depths:
+        return None
+    return 100.0 * sum(d >= TABLE_IN_ROBOT_M for d in depths) / len(depths)
 
 
 def _ossr(recs: Sequence[Mapping[str, Any]]) -> float | None:

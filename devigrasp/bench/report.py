@@ -3,9 +3,12 @@
 Writes, from ``DIR/episodes.jsonl``:
 
 - ``summary.json``: a list of rows ``{policy, level, terrain, objects, episodes, SR, SR_lo,
-  SR_hi, AES, ASTS, AS_L1, OSSR, pose_err_mm, yaw_err_deg, pose_err_approach_mm}`` (DESIGN §8;
-  SR, its 95 % Wilson interval ``SR_lo``–``SR_hi`` and OSSR in percent, ASTS ``null`` without a success, OSSR ``null`` for records older than
-  ``one_shot``, the pose errors ``null`` without an estimator's episode);
+  SR_hi, AES, ASTS, AS_L1, OSSR, pose_err_mm, yaw_err_deg, pose_err_approach_mm,
+  table_in_robot}`` (DESIGN §8; SR, its 95 % Wilson interval ``SR_lo``–``SR_hi`` and OSSR in
+  percent, ASTS ``null`` without a success, OSSR ``null`` for records older than
+  ``one_shot``, the pose errors ``null`` without an estimator's episode; ``table_in_robot``: the
+  moving episodes in which the table reached ``metrics.TABLE_IN_ROBOT_M`` into the robot, in
+  percent, ``null`` for still tables and records older than ``extra.table_overlap_m``);
   ``summary.csv``: the same rows (empty fields for ``null``).
 - ``table.md``: the paper's Table 2 layout (per policy, AES/ASTS/AS-L1/SR for each level),
   one per (terrain, object set); after each, where estimator policies ran, their pose error
@@ -40,7 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .metrics import CELL_FIELDS, POSE_METRICS, SUMMARY_FIELDS, aggregate, cell_errors, field_value, group, paired, summarize
+from .metrics import CELL_FIELDS, POSE_METRICS, SUMMARY_FIELDS, TABLE_IN_ROBOT_M, aggregate, cell_errors, field_value, group, paired, summarize
 from .spec import CLASSICAL_POLICIES, LEARNED_POLICIES, objects_label, valid_levels, valid_terrains
 from .store import RUN_FILE, read_records
 from .videos import failure_videos
@@ -238,8 +241,10 @@ def motion_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
         motions = list(dict.fromkeys(r.get("motion", "static") for r in here))
         motions.sort(key=lambda m: m != "static")
         by = {(r["policy"], r["level"], r.get("motion", "static")): r for r in here}
-        header = ["Policy", "Motion"] + [f"{lvl.capitalize()} {h}" for lvl in levels
-                                         for h in ("SR ↑", "OSSR ↑", "ASTS ↓")]
+        # records that measured how deep the table reached into the robot add its column
+        measured = any(r.get("table_in_robot") is not None for r in here)
+        heads = ("SR ↑", "OSSR ↑", "ASTS ↓") + (("In table ↓",) if measured else ())
+        header = ["Policy", "Motion"] + [f"{lvl.capitalize()} {h}" for lvl in levels for h in heads]
         body = []
         for p in pols:
             for m in motions:
@@ -249,14 +254,18 @@ def motion_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
                 row = [p, m]
                 for c in cells:
                     if c is None:
-                        row += ["–", "–", "–"]
+                        row += ["–"] * len(heads)
                         continue
                     row += [_fmt(c.get("SR"), 1) + _interval(c), _fmt(c.get("OSSR"), 1), _fmt(c.get("ASTS"), 1)]
+                    if measured:
+                        row.append(_fmt(c.get("table_in_robot"), 1))
                 body.append(row)
         lines += [f"## Moving targets — terrain {terrain}, objects {objects_label(objects)}", "",
                   "DQ-Bench motions (`dq1`: the table moves sideways at up to 0.15 m/s, `dq2`: 0.15–0.30 m/s; "
                   "half the episodes also turn). OSSR: episodes that succeed without the hand backing off "
-                  "(DESIGN §6).", ""]
+                  "(DESIGN §6)." + (f" In table: episodes in which the moving table, which does not collide with "
+                                    f"the robot, reached {100 * TABLE_IN_ROBOT_M:.0f} cm or deeper into it, in percent "
+                                    "of those that measured it." if measured else ""), ""]
         lines += _md_table(header, body) + [""]
     return lines
 
