@@ -44,9 +44,10 @@ def test_a_turning_table_runs_on_a_circle():
 
 
 def test_the_object_rides_a_dq2_table_for_24_s_within_5_mm():
-    """No robot touches it: the robot stands unpowered 1.5 m away (the table does not collide
-    with the legs), and the object (a ball, the easiest to roll) is carried by friction."""
-    world = World(WorldConfig(motion="dq2", object="ball_tennis_065"))
+    """No robot touches it: the robot stands unpowered 1.5 m away (and the table passes through
+    it, should its circle reach it), and the object (a ball, the easiest to roll) is carried by
+    friction."""
+    world = World(WorldConfig(motion="dq2", object="ball_tennis_065", table_collides=False))
     try:
         seed = next(s for s in range(20) if world.reset(s).table_motion[1] != 0.0)  # one that turns
         layout = world.reset(seed)
@@ -90,11 +91,11 @@ def test_same_seed_same_table_path_and_static_scenes_unchanged():
 
 
 def test_the_table_overlap_measures_how_deep_a_moving_table_reaches_into_the_robot():
-    """The moving table does not collide with the robot: ``table_overlap`` says how far it
-    passes into it (0 at the start, 1.5 m apart; the trunk's depth when the robot stands in it)."""
+    """A moving table that passes through the robot (``table_collides`` off): ``table_overlap``
+    says how far (0 at the start, 1.5 m apart; the trunk's depth when the robot stands in it)."""
     import pybullet as pb
 
-    moving, still = World(WorldConfig(motion="dq1")), World(WorldConfig())
+    moving, still = World(WorldConfig(motion="dq1", table_collides=False)), World(WorldConfig())
     try:
         moving.reset(4)
         still.reset(4)
@@ -111,6 +112,38 @@ def test_the_table_overlap_measures_how_deep_a_moving_table_reaches_into_the_rob
     finally:
         moving.close()
         still.close()
+
+
+def test_a_moving_table_shoves_the_robot_in_its_way_rather_than_pass_through_it():
+    """The robot, unpowered, stands just beyond the end of a table that slides toward it: in
+    0.6 s the table's path runs 9-18 cm into where the robot stood. It is pushed along; with
+    ``table_collides`` off the table passes into it."""
+    import pybullet as pb
+
+    depth = {}
+    for collides in (True, False):
+        world = World(WorldConfig(motion="dq2", table_collides=collides))
+        try:
+            seed = next(s for s in range(40) if world.reset(s).table_motion[1] == 0.0)  # slides only
+            world.reset(seed)
+            vy = world.layout.table_motion[0]
+            x, y, _ = world.table_pose()
+            pos, _ = pb.getBasePositionAndOrientation(world.robot_id, physicsClientId=world.client)
+            # side-on to the table's end, 2 cm clear of it (the trunk is 0.3 m wide)
+            start = [x, y + math.copysign(0.5 + 0.15 + 0.02, vy), pos[2]]
+            pb.resetBasePositionAndOrientation(world.robot_id, start, [0, 0, 0, 1], physicsClientId=world.client)
+            worst = 0.0
+            for _ in range(60):
+                world.step(None)
+                worst = max(worst, world.table_overlap())
+            depth[collides] = worst
+            moved, _ = pb.getBasePositionAndOrientation(world.robot_id, physicsClientId=world.client)
+            if collides:
+                assert abs(moved[1] - start[1]) > 0.05  # shoved along the table's course
+        finally:
+            world.close()
+    # the contact lets a table at dq2's speed sink a few centimetres into a leg as it shoves it
+    assert depth[True] < 0.08 and depth[False] > 0.15, depth
 
 
 def test_bad_motions_name_the_valid_ones(capsys):

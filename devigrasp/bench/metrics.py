@@ -47,7 +47,8 @@ SUMMARY_FIELDS = ("policy", "level", "terrain", "objects", "motion", "episodes",
 
 TABLE_IN_ROBOT_M = 0.10
 """[m] a moving table that reached this deep into the robot (records' ``extra.table_overlap_m``)
-counts in ``table_in_robot``: deeper than the front feet standing at its face."""
+counts in ``table_in_robot``: deeper than a contact's few centimetres or the front feet
+standing at the face of a table that passes through the robot."""
 
 POSE_METRICS = ("pose_err_mm", "yaw_err_deg", "pose_err_approach_mm")
 """Summary keys that are the median of the episode record's key of the same name."""
@@ -123,7 +124,8 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 
 def _table_in_robot(recs: Sequence[Mapping[str, Any]]) -> float | None:
     """Episodes in which a moving table reached ``TABLE_IN_ROBOT_M`` or deeper into the robot
-    (the table does not collide with it), in percent of those that measured it; ``None`` when
+    (one that passes through it: ``WorldConfig.table_collides`` off), in percent of those that
+    measured it; ``None`` when
     none did (still tables, records older than the key)."""
     depths = [(r.get("extra") or {}).get("table_overlap_m") for r in recs]
     depths = [d for d in depths if d is not None]

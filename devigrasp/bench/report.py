@@ -263,9 +263,10 @@ def motion_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
         lines += [f"## Moving targets — terrain {terrain}, objects {objects_label(objects)}", "",
                   "DQ-Bench motions (`dq1`: the table moves sideways at up to 0.15 m/s, `dq2`: 0.15–0.30 m/s; "
                   "half the episodes also turn). OSSR: episodes that succeed without the hand backing off "
-                  "(DESIGN §6)." + (f" In table: episodes in which the moving table, which does not collide with "
-                                    f"the robot, reached {100 * TABLE_IN_ROBOT_M:.0f} cm or deeper into it, in percent "
-                                    "of those that measured it." if measured else ""), ""]
+                  "(DESIGN §6)." + (f" In table: episodes in which the moving table reached {100 * TABLE_IN_ROBOT_M:.0f} cm "
+                                    "or deeper into the robot, in percent of those that measured it (near 0 where the "
+                                    "table collides with the robot, `WorldConfig.table_collides`)." if measured else ""),
+                  ""]
         lines += _md_table(header, body) + [""]
     return lines
 

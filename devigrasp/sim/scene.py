@@ -16,9 +16,9 @@ Episode layout (DESIGN §4), all drawn from ``reset(seed)``'s generator:
 - with a ``motion`` other than ``static`` (DQ-Bench, ``sim.motion``), the table and the object
   on it move sideways and may turn. The table is a kinematic body: each control tick it is
   placed at the tick's mid-point pose with its velocity, so friction carries the object
-  (a few mm of slip over 24 s of ``dq2``). It does not collide with the robot: a kinematic
-  body cannot be pushed back, so any contact would drag or shove the robot with unbounded
-  force. It still carries and supports the object.
+  (a few mm of slip over 24 s of ``dq2``). It collides with the robot as a still table does
+  (``WorldConfig.table_collides``): a kinematic body is not pushed back, so a table that
+  slides or turns into the robot shoves it and may knock it over, as a powered table would.
 
 ``reset`` rebuilds only what changed while nothing has been simulated: the robot is re-posed,
 the terrain rebuilt only for ``rough`` (new heights per seed) or a new config, table and
@@ -85,6 +85,10 @@ class WorldConfig:
     camera_height: int = 54
     motion: str = "static"
     """Table motion (``sim.motion.MOTIONS``): ``static``, ``dq1`` or ``dq2``."""
+    table_collides: bool = True
+    """A moving table collides with the robot, as a still one does: it is kinematic (it keeps
+    its path whatever it meets), so it shoves a leg or the trunk in its way and may knock the
+    robot over. False lets it pass through the robot (``World.table_overlap`` says how deep)."""
     lean_contact: bool = False
     """Cheaper contact: no rolling friction on the jaws and the object (two solver rows fewer per
     contact point; spinning friction stays), and contact points kept within
@@ -290,10 +294,11 @@ class World:
         motion = TableMotion.draw(cfg.motion, motion_rng)
         self.table_path = TablePath(motion, table_x, 0.0) if motion.moving else None
         self._table_z = bottom + half[2]
-        if self.table_path is not None:
+        if self.table_path is not None and not cfg.table_collides:
             for link in self._handles.link_index.values():
                 pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, link, 0, physicsClientId=c)
             pb.setCollisionFilterPair(self.table_id, self.robot_id, -1, -1, 0, physicsClientId=c)
+        if self.table_path is not None:
             lin, w = self.table_path.velocity()
             pb.resetBaseVelocity(self.table_id, lin.tolist(), [0.0, 0.0, w], physicsClientId=c)
             pb.resetBaseVelocity(self.object.body_id, self.table_path.point_velocity((ox, oy)).tolist(),
@@ -331,9 +336,9 @@ class World:
 
     def table_overlap(self) -> float:
         """[m] how deep a moving table reaches into the robot now: the largest penetration
-        between the table and any robot link (0 when clear, and for a still table). A moving
-        table does not collide with the robot (it would shove it with unbounded force), so it
-        can pass into legs, trunk and arm: this measures how far."""
+        between the table and any robot link (0 when clear, and for a still table). With
+        ``table_collides`` off the table passes into legs, trunk and arm, and this measures how
+        far; with it on, the contact's few millimetres."""
         if self.table_path is None:
             return 0.0
         pts = pb.getClosestPoints(self.table_id, self.robot_id, 0.0, physicsClientId=self.client)
