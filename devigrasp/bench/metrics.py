@@ -125,8 +125,7 @@ def aggregate(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 def _table_in_robot(recs: Sequence[Mapping[str, Any]]) -> float | None:
     """Episodes in which a moving table reached ``TABLE_IN_ROBOT_M`` or deeper into the robot
     (one that passes through it: ``WorldConfig.table_collides`` off), in percent of those that
-    measured it; ``None`` when
-    none did (still tables, records older than the key)."""
+    measured it; ``None`` when none did (still tables, records older than the key)."""
     depths = [(r.get("extra") or {}).get("table_overlap_m") for r in recs]
     depths = [d for d in depths if d is not None]
     if not depths:

@@ -338,8 +338,7 @@ class GraspTask:
         for _ in range(self.config.ticks_per_step):
             self._tick()
         self.step_index += 1
-        if self.world.table_path is not None:
-            self.table_overlap_m = max(self.table_overlap_m, self.world.table_overlap())
+        self.table_overlap_m = max(self.table_overlap_m, self.world.table_overlap())
         obs = self._observe()
         reason = self._failure(obs)
         if reason is None and len(self.bridge.faults) - n_faults >= self.config.ticks_per_step:
