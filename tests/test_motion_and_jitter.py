@@ -146,6 +146,37 @@ def test_a_moving_table_shoves_the_robot_in_its_way_rather_than_pass_through_it(
     assert depth[True] < 0.08 and depth[False] > 0.15, depth
 
 
+def test_the_oracle_turns_with_a_turning_table_while_it_lifts_and_holds():
+    """A dq1 table turning at 0.19 rad/s swept its face into the front legs of a robot that
+    stood still through the lift and hold, and tipped it over. The base now turns with it: from
+    the close on, the table's yaw seen from the arm base stays within a few degrees, while the
+    table itself turns through more than 0.5 rad."""
+    from devigrasp.bench.episode import get_task, make_policy
+    from devigrasp.grasps import grasps_for
+    from devigrasp.policies.classical.config import Phase
+    from devigrasp.policies.classical.geometry import wrap_half_turn, yaw_of
+    from devigrasp.sim.objects import object_com
+
+    task = get_task("flat", "none", "box_soap_095", motion="dq1")
+    obs = task.reset(7222776265368228855, object_name="box_soap_095")
+    assert abs(task.world.table_path.motion.omega) > 0.15
+    policy = make_policy("oracle", None)
+    policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+    relative, table_yaw = [], []
+    for _ in range(150):
+        res = task.step(policy.act(obs))
+        obs = res.observation
+        if policy.phase in (Phase.LIFT, Phase.HOLD):
+            yaw = task.world.table_pose()[2]
+            table_yaw.append(yaw)
+            relative.append(wrap_half_turn(yaw - yaw_of(obs.arm_base_world)))
+        if res.terminated or res.truncated:
+            break
+    assert res.success, res.failure_reason
+    assert abs(wrap_half_turn(table_yaw[-1] - table_yaw[0])) > 0.5
+    assert max(abs(wrap_half_turn(r - relative[0])) for r in relative) < 0.1
+
+
 def test_bad_motions_name_the_valid_ones(capsys):
     with pytest.raises(BenchConfigError, match="valid motions: static, dq1, dq2"):
         BenchConfig(policies="oracle", levels="none", motions="dq3")

@@ -23,6 +23,7 @@ class LiftPath:
         self.pose = None
         self.path: list = []
         self.index = 0
+        self._ride = None
 
     def start(self, obs: StepObservation, plan) -> None:
         """Lift from ``plan``'s grasp: clear the table straight up first (no twist while the
@@ -30,6 +31,23 @@ class LiftPath:
         self.pose = self._lift_pose(obs, plan)
         self.path = self._waypoints(obs, plan)
         self.index = 0
+        self._ride = None
+
+    def ride(self, obs: StepObservation) -> None:
+        """From now on the rest of the path rides with the arm base, as it stands now: the base
+        turns while the hand lifts, carrying the object with it."""
+        if self._ride is None:
+            self._ride = np.linalg.inv(obs.arm_base_world)
+
+    @property
+    def riding(self) -> bool:
+        return self._ride is not None
+
+    def waypoint(self, obs: StepObservation, i: int) -> np.ndarray:
+        """World pose of waypoint ``i`` now (where the arm base carried it, once it rides)."""
+        if self._ride is None:
+            return self.path[i]
+        return obs.arm_base_world @ self._ride @ self.path[i]
 
     def advance(self, obs: StepObservation) -> tuple[np.ndarray, bool]:
         """The waypoint to move the goal toward and whether it is the last; moves on to the
@@ -40,12 +58,12 @@ class LiftPath:
             # DAgger labelling: continue from the remaining waypoint nearest the goal (a
             # learner that lifted faster than the path leaves the expert's waypoint below its
             # goal, and the labels would say "down" to a hand holding the object up)
-            rest = [np.linalg.norm(goal[:3, 3] - w[:3, 3]) for w in self.path[self.index:]]
+            rest = [np.linalg.norm(goal[:3, 3] - self.waypoint(obs, i)[:3, 3]) for i in range(self.index, len(self.path))]
             self.index += int(np.argmin(rest))
-        target = self.path[self.index]
+        target = self.waypoint(obs, self.index)
         if np.linalg.norm(goal[:3, 3] - target[:3, 3]) < 0.005 and self.index < len(self.path) - 1:
             self.index += 1
-            target = self.path[self.index]
+            target = self.waypoint(obs, self.index)
         return target, self.index == len(self.path) - 1
 
     def _lift_pose(self, obs: StepObservation, plan) -> np.ndarray:

@@ -61,6 +61,9 @@ from .motion import TargetMotion
 
 STEP_S = 0.16
 """[s] one high-level step (DESIGN §3)."""
+TURNING = 0.05
+"""[rad/s] a moving table turning slower than this is taken to slide only (the gait's own
+turn deadband: a slower turn command leaves the robot standing)."""
 from .planning import GraspPlanner
 from .table_face import TableFace
 from .target import TargetTracker, box_model
@@ -143,6 +146,7 @@ class ClassicalGraspPolicy:
         self.table.reset()
         self.motion.reset()
         self._estimate_now = None
+        self._table_turn = None
         self._last_time = None
         self._time = obs.time
         self.pose_estimate = None
@@ -198,13 +202,14 @@ class ClassicalGraspPolicy:
 
     # -- acting ----------------------------------------------------------------------------
     def _toward(self, obs: StepObservation, T_world_target: np.ndarray, gripper: float, v=0.0, omega=0.0,
-                max_step: float | None = None):
+                max_step: float | None = None, carried: bool = False):
         """Action moving the accumulated goal toward a world pose (seen from the current base,
         so that base drift after planning is compensated); ``max_step`` [m] caps the goal's
-        travel per step (the command's own limit otherwise)."""
+        travel per step (the command's own limit otherwise); ``carried``: the target rides with
+        the arm base (a lift while the base turns), so the walk is not aimed ahead of."""
         self._aim = T_world_target
         T_ab = obs.arm_base_world
-        if self.motion.moving and (v or omega):
+        if self.motion.moving and (v or omega) and not carried:
             # the goal lives in the arm-base frame, which the base carries on during the step:
             # aim from where the commanded walk and turn put it
             T_ab = T_ab @ _planar(v * STEP_S, omega * STEP_S)
@@ -262,9 +267,25 @@ class ClassicalGraspPolicy:
         return plan
 
     def _start_lift(self, obs: StepObservation) -> None:
-        """LIFT from the plan's grasp (``LiftPath.start``)."""
+        """LIFT from the plan's grasp (``LiftPath.start``); a turning table's rate is kept for
+        ``_ride_table``."""
         self.phase = Phase.LIFT
         self.lift.start(obs, self._plan)
+        w = self.motion.yaw_rate if self.motion.moving else 0.0
+        self._table_turn = w if abs(w) >= TURNING else None
+
+    def _ride_table(self, obs: StepObservation) -> float:
+        """[rad/s] the base's turn while the hand lifts from a turning table (0 otherwise).
+
+        A turning table sweeps its faces into a robot that stands still, and a kinematic table
+        shoves it over. Turning with the table at its rate leaves only the table's slide along
+        its face; walking along as well (the table's velocity under the arm base, along the
+        heading) lost more to the trot with a load in the hand than it saved.
+        """
+        if self._table_turn is None:
+            return 0.0
+        self.lift.ride(obs)
+        return float(np.clip(self._table_turn, -ACTION_SCALE[8], ACTION_SCALE[8]))
 
     def _in_hand(self, obs: StepObservation) -> bool:
         """The gripper holds something (``gripper_holding``) and the hand is within
@@ -806,10 +827,12 @@ class ClassicalGraspPolicy:
         self._closed_steps = self._closed_steps + 1 if abs(obs.gripper_q) < JAWS_SHUT else 0
         if self._closed_steps >= cfg.drop_steps:
             return self._dropped(obs)
+        omega = self._ride_table(obs)
         if self.phase == Phase.LIFT:
             target, last = self.lift.advance(obs)
             if last and self._reached(obs, target):
                 self.phase = Phase.HOLD
-            return self._toward(obs, target, self._close_command())
-        return self._toward(obs, self.lift.path[-1], self._close_command())
+            return self._toward(obs, target, self._close_command(), omega=omega, carried=self.lift.riding)
+        return self._toward(obs, self.lift.waypoint(obs, -1), self._close_command(), omega=omega,
+                            carried=self.lift.riding)
 
