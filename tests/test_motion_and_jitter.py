@@ -146,6 +146,29 @@ def test_a_moving_table_shoves_the_robot_in_its_way_rather_than_pass_through_it(
     assert depth[True] < 0.08 and depth[False] > 0.15, depth
 
 
+def test_a_riding_lift_path_keeps_its_waypoints_where_they_stood_from_the_arm_base():
+    """Once the lift rides (``LiftPath.ride``), a waypoint's world pose moves with the arm base:
+    seen from the base it stays where it stood when the ride began."""
+    from types import SimpleNamespace
+
+    from devigrasp.policies.classical.config import ClassicalConfig
+    from devigrasp.policies.classical.geometry import pose
+    from devigrasp.policies.classical.lift import LiftPath
+
+    lift = LiftPath(ClassicalConfig(), planner=None)
+    lift.path = [pose((1.5, 0.2, 0.6), (0.0, 1.2, 0.1)), pose((1.4, 0.2, 0.8), (0.0, 0.8, 0.1))]
+    at_start = SimpleNamespace(arm_base_world=pose((1.0, 0.1, 0.5), (0.0, 0.0, 0.3)))
+    turned = SimpleNamespace(arm_base_world=pose((1.02, 0.12, 0.5), (0.0, 0.0, 0.7)))
+    np.testing.assert_allclose(lift.waypoint(turned, 1), lift.path[1])  # not riding: world-fixed
+    lift.ride(at_start)
+    lift.ride(turned)  # the first call sets the frame
+    for i in range(2):
+        seen_then = np.linalg.inv(at_start.arm_base_world) @ lift.path[i]
+        seen_now = np.linalg.inv(turned.arm_base_world) @ lift.waypoint(turned, i)
+        np.testing.assert_allclose(seen_now, seen_then, atol=1e-12)
+    assert lift.riding
+
+
 def test_the_oracle_turns_with_a_turning_table_while_it_lifts_and_holds():
     """A dq1 table turning at 0.19 rad/s swept its face into the front legs of a robot that
     stood still through the lift and hold, and tipped it over. The base now turns with it: from
