@@ -20,6 +20,7 @@ COMMANDS = {
     "control-check": ("devigrasp.cli.control_check", "whole-body controller scenarios in PyBullet"),
     "bench": ("devigrasp.bench.cli:bench", "run DeViGrasp-Bench episodes (resumable) and write the tables"),
     "report": ("devigrasp.bench.cli:report", "summary, tables and plots of a bench results folder"),
+    "replay": ("devigrasp.bench.replay", "run one recorded episode again and print it step by step"),
     "train": ("devigrasp.training.trainer", "train the learned teacher (BC/DAgger + PPO) or student (DAgger)"),
     "frames": ("devigrasp.cli.frames", "record degraded camera frames with the true object pose (.npz)"),
     "record-measurements": ("devigrasp.cli.measurements",

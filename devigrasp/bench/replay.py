@@ -1,0 +1,179 @@
+"""Replay one recorded benchmark episode step by step: ``devigrasp replay DIR KEY``.
+
+An episode is a pure function of its record's spec (policy, checkpoint, level, terrain, object,
+motion, episode seed, step limit), so running the spec again reproduces it on the same code and
+packages. The replay prints what the bench records leave out: per step, the policy's phase, the
+base command and the measured base motion, the object as seen from the arm base, the hand's
+distance to it, and which robot links touch the table with what force; with ``--csv`` it
+writes them as a table, and with ``--video`` the episode's MP4. It ends by comparing its
+outcome with the record's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .store import read_records
+
+EPISODE_FNS = {
+    "devigrasp.bench.episode:run_episode": False,
+    "devigrasp.bench.episode:run_episode_lean_contact": True,
+}
+"""The episode functions a replay reproduces, and whether each one's world has lean contact."""
+
+COLUMNS = ("step", "phase", "v_cmd", "omega_cmd", "v_base", "omega_base", "object_x", "object_y", "object_z",
+           "hand_to_object", "holding", "table_contacts", "table_force_n", "log")
+
+
+class TraceRecorder:
+    """Collects one row per step (``COLUMNS``) through the episode loop's recorder hook."""
+
+    def __init__(self):
+        self.rows: list[dict] = []
+        self._logged = 0
+
+    def add(self, task, obs, policy=None) -> None:
+        import pybullet as pb
+
+        world = task.world
+        T_ab = obs.arm_base_world
+        obj = (np.linalg.inv(T_ab) @ obs.object_pose_world)[:3, 3]
+        hand = (T_ab @ obs.ee_pose_arm_base)[:3, 3]
+        links = {v: k for k, v in world._handles.link_index.items()}
+        touching = collections.Counter()
+        force = 0.0
+        for c in pb.getContactPoints(world.table_id, world.robot_id, physicsClientId=world.client):
+            touching[links.get(c[4], "trunk")] += 1
+            force += c[9]
+        cmd = task.controller.command
+        log = list(getattr(policy, "log", []))
+        new, self._logged = log[self._logged:], len(log)
+        phase = getattr(policy, "phase", None)
+        self.rows.append({
+            "step": task.step_index,
+            "phase": "" if phase is None else str(getattr(phase, "value", phase)),
+            "v_cmd": round(float(cmd.v), 3), "omega_cmd": round(float(cmd.omega), 3),
+            "v_base": round(float(obs.base_velocity[0]), 3), "omega_base": round(float(obs.base_velocity[1]), 3),
+            "object_x": round(float(obj[0]), 3), "object_y": round(float(obj[1]), 3), "object_z": round(float(obj[2]), 3),
+            "hand_to_object": round(float(np.linalg.norm(hand - obs.object_pose_world[:3, 3])), 3),
+            "holding": bool(obs.gripper_holding),
+            "table_contacts": " ".join(sorted(touching)),
+            "table_force_n": round(force, 1),
+            "log": " | ".join(new),
+        })
+
+
+class _Both:
+    """Feeds the episode loop's recorder hook to several recorders."""
+
+    def __init__(self, *recorders):
+        self.recorders = [r for r in recorders if r is not None]
+
+    def add(self, task, obs, policy=None) -> None:
+        for r in self.recorders:
+            r.add(task, obs, policy)
+
+
+def find_record(out: str | Path, key: str) -> dict:
+    """The record of ``key`` in the results folder ``out``; a ``ValueError`` that names keys it
+    does hold when it is not there."""
+    records = read_records(out)
+    if not records:
+        raise ValueError(f"{out} holds no episode records (episodes.jsonl)")
+    for r in records:
+        if r.get("key") == key:
+            return r
+    policy = key.split("|", 1)[0]
+    near = [r["key"] for r in records if r.get("key", "").startswith(policy + "|")][:5] or [r["key"] for r in records[:5]]
+    raise ValueError(f"no episode {key!r} in {out} ({len(records)} records); keys look like: " + ", ".join(near))
+
+
+def lean_contact_of(out: str | Path) -> bool:
+    """Whether the folder's episodes ran in a lean-contact world (its ``run.json``)."""
+    path = Path(out) / "run.json"
+    fn = "devigrasp.bench.episode:run_episode"
+    if path.exists():
+        fn = json.loads(path.read_text()).get("fixed", {}).get("episode_fn", fn)
+    if fn not in EPISODE_FNS:
+        raise ValueError(f"{out} was run with the episode function {fn!r}; a replay reproduces only "
+                         + ", ".join(EPISODE_FNS))
+    return EPISODE_FNS[fn]
+
+
+def replay(out: str | Path, key: str, video: str | Path | None = None):
+    """Run the episode ``key`` of the results folder ``out`` again; (record, outcome, trace rows)."""
+    from .episode import VideoRecorder, get_task, make_policy, run_task_episode
+
+    record = find_record(out, key)
+    lean = lean_contact_of(out)
+    task = get_task(record["terrain"], record["level"], record["object"], record["max_steps"],
+                    motion=record.get("motion", "static"), lean_contact=lean)
+    policy = make_policy(record["policy"], record.get("checkpoint"))
+    trace = TraceRecorder()
+    recorder = VideoRecorder(video) if video else None
+    try:
+        outcome = run_task_episode(task, policy, record["episode_seed"], object_name=record["object"],
+                                   max_steps=record["max_steps"], recorder=_Both(trace, recorder))
+    finally:
+        if recorder is not None:
+            recorder.close()
+    return record, outcome, trace.rows
+
+
+def compare(record: dict, outcome) -> str:
+    """One line: whether the replay's outcome is the record's."""
+    def said(success, steps, reason):
+        return f"{'success' if success else reason} after {steps} steps"
+
+    was = said(record["success"], record["steps"], record.get("failure_reason"))
+    now = said(outcome.success, outcome.steps, outcome.failure_reason)
+    if was == now:
+        return f"replayed: {now}, as recorded"
+    return (f"replayed: {now}; the record says {was} (the code, a package or the machine changed since "
+            "it was run)")
+
+
+def _fmt(row: dict) -> str:
+    contacts = f" table: {row['table_contacts']} {row['table_force_n']:.0f} N" if row["table_contacts"] else ""
+    return (f"{row['step']:4d} {row['phase']:<9} cmd v {row['v_cmd']:+.2f} ω {row['omega_cmd']:+.2f}"
+            f"  base v {row['v_base']:+.2f} ω {row['omega_base']:+.2f}"
+            f"  object ({row['object_x']:+.2f}, {row['object_y']:+.2f}, {row['object_z']:+.2f})"
+            f"  hand {row['hand_to_object']:.2f} m{'  holding' if row['holding'] else ''}{contacts}")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", type=Path, help="a bench results folder (its episodes.jsonl and run.json)")
+    parser.add_argument("key", help="the episode's key, as in its record, e.g. 'thm|none|flat|seen|7|0|dq1'")
+    parser.add_argument("--csv", type=Path, default=None, help="write the per-step trace here")
+    parser.add_argument("--video", type=Path, default=None, help="write the episode's MP4 here")
+    parser.add_argument("--quiet", action="store_true", help="print only the policy's log and the outcome")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.csv is not None and args.csv.suffix.lower() != ".csv":
+        raise ValueError(f"--csv takes a .csv path, got {args.csv}")
+    if args.video is not None and args.video.suffix.lower() != ".mp4":
+        raise ValueError(f"--video takes an .mp4 path, got {args.video}")
+    record, outcome, rows = replay(args.out, args.key, args.video)
+    for row in rows:
+        if not args.quiet:
+            print(_fmt(row))
+        for line in filter(None, row["log"].split(" | ")):
+            print(f"     {line}")
+    if args.csv is not None:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.csv, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+        print(f"wrote {args.csv}")
+    if args.video is not None:
+        print(f"wrote {args.video}")
+    print(compare(record, outcome))
+    return 0
