@@ -31,8 +31,9 @@ def test_a_replay_reproduces_the_record_and_traces_every_step(recorded, tmp_path
     assert rows[-1]["phase"] == "approach" and rows[-1]["v_cmd"] > 0.1  # walking to the table
     assert rows[-1]["object_x"] < rows[0]["object_x"]  # and nearer it
 
-    path = tmp_path / "trace.csv"
-    assert cli_main(["replay", str(recorded), record["key"], "--csv", str(path), "--quiet"]) == 0
+    path, png = tmp_path / "trace.csv", tmp_path / "trace.png"
+    assert cli_main(["replay", str(recorded), record["key"], "--csv", str(path), "--plot", str(png), "--quiet"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "as recorded" in capsys.readouterr().out
     with open(path) as f:
         table = list(csv.DictReader(f))
@@ -59,3 +60,5 @@ def test_a_run_of_another_episode_function_is_not_replayed(tmp_path):
 def test_bad_output_paths_are_refused_before_anything_runs(recorded, capsys):
     assert cli_main(["replay", str(recorded), "k", "--csv", "trace.txt"]) == 2
     assert "--csv takes a .csv path" in capsys.readouterr().err
+    assert cli_main(["replay", str(recorded), "k", "--plot", "trace.jpg"]) == 2
+    assert "--plot takes a .png path" in capsys.readouterr().err

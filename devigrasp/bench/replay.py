@@ -5,8 +5,8 @@ motion, episode seed, step limit), so running the spec again reproduces it on th
 packages. The replay prints what the bench records leave out: per step, the policy's phase, the
 base command and the measured base motion, the object as seen from the arm base, the hand's
 distance to it, and which robot links touch the table with what force; with ``--csv`` it
-writes them as a table, and with ``--video`` the episode's MP4. It ends by comparing its
-outcome with the record's.
+writes them as a table, with ``--plot`` as a PNG, and with ``--video`` the episode's MP4. It
+ends by comparing its outcome with the record's.
 """
 
 from __future__ import annotations
@@ -139,6 +139,50 @@ def compare(record: dict, outcome) -> str:
             "it was run)")
 
 
+def plot_trace(rows: list[dict], path: str | Path, title: str = "") -> Path:
+    """A PNG of the trace: the phases over the steps, the base command against the measured
+    motion, and the hand's distance to the object with the table's contact force."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    fig = Figure(figsize=(8.0, 6.4), dpi=110)
+    FigureCanvasAgg(fig)
+    top, mid, low = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": (1, 2, 2)})
+    steps = [r["step"] for r in rows]
+    phases = list(dict.fromkeys(r["phase"] for r in rows))
+    colours = {p: f"C{i % 10}" for i, p in enumerate(phases)}
+    start = 0
+    for i in range(1, len(rows) + 1):
+        if i == len(rows) or rows[i]["phase"] != rows[start]["phase"]:
+            end = steps[i] if i < len(rows) else steps[-1] + 1
+            top.axvspan(steps[start], end, color=colours[rows[start]["phase"]], alpha=0.6, lw=0)
+            if end - steps[start] >= 4:
+                top.text((steps[start] + end) / 2, 0.5, rows[start]["phase"], ha="center", va="center", fontsize=7)
+            start = i
+    top.set_yticks([])
+    top.set_ylabel("phase")
+    if title:
+        top.set_title(title, fontsize=9)
+    mid.plot(steps, [r["v_cmd"] for r in rows], "C0--", lw=1, label="v commanded [m/s]")
+    mid.plot(steps, [r["v_base"] for r in rows], "C0", lw=1, label="v measured")
+    mid.plot(steps, [r["omega_cmd"] for r in rows], "C1--", lw=1, label="ω commanded [rad/s]")
+    mid.plot(steps, [r["omega_base"] for r in rows], "C1", lw=1, label="ω measured")
+    mid.axhline(0.0, color="k", lw=0.5)
+    mid.set_ylabel("base")
+    mid.legend(fontsize=7, ncol=2)
+    mid.grid(alpha=0.3)
+    low.plot(steps, [r["hand_to_object"] for r in rows], "C2", label="hand to object [m]")
+    low.set_ylabel("hand to object [m]")
+    low.set_xlabel("step")
+    low.grid(alpha=0.3)
+    force = low.twinx()
+    force.bar(steps, [r["table_force_n"] for r in rows], width=1.0, color="C3", alpha=0.5)
+    force.set_ylabel("table contact force [N]", color="C3")
+    fig.tight_layout()
+    fig.savefig(path)
+    return Path(path)
+
+
 def _fmt(row: dict) -> str:
     contacts = f" table: {row['table_contacts']} {row['table_force_n']:.0f} N" if row["table_contacts"] else ""
     return (f"{row['step']:4d} {row['phase']:<9} cmd v {row['v_cmd']:+.2f} ω {row['omega_cmd']:+.2f}"
@@ -152,6 +196,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("key", help="the episode's key, as in its record, e.g. 'thm|none|flat|seen|7|0|dq1'")
     parser.add_argument("--csv", type=Path, default=None, help="write the per-step trace here")
     parser.add_argument("--video", type=Path, default=None, help="write the episode's MP4 here")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="write a PNG of the trace here: phases, base command and motion, table contact")
     parser.add_argument("--quiet", action="store_true", help="print only the policy's log and the outcome")
 
 
@@ -160,6 +206,8 @@ def main(args: argparse.Namespace) -> int:
         raise ValueError(f"--csv takes a .csv path, got {args.csv}")
     if args.video is not None and args.video.suffix.lower() != ".mp4":
         raise ValueError(f"--video takes an .mp4 path, got {args.video}")
+    if args.plot is not None and args.plot.suffix.lower() != ".png":
+        raise ValueError(f"--plot takes a .png path, got {args.plot}")
     record, outcome, rows = replay(args.out, args.key, args.video)
     for row in rows:
         if not args.quiet:
@@ -175,5 +223,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"wrote {args.csv}")
     if args.video is not None:
         print(f"wrote {args.video}")
+    if args.plot is not None:
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        print(f"wrote {plot_trace(rows, args.plot, f'{args.key}: {compare(record, outcome)}')}")
     print(compare(record, outcome))
     return 0
