@@ -171,8 +171,8 @@ def test_a_riding_lift_path_keeps_its_waypoints_where_they_stood_from_the_arm_ba
 
 def test_the_oracle_turns_with_a_turning_table_while_it_lifts_and_holds():
     """A dq1 table turning at 0.19 rad/s swept its face into the front legs of a robot that
-    stood still through the lift and hold, and tipped it over. The base now turns with it: from
-    the close on, the table's yaw seen from the arm base stays within a few degrees, while the
+    stood still through the lift and hold, and tipped it over. The base now turns with it: through
+    the lift and hold, the table's yaw seen from the arm base stays within a few degrees, while the
     table itself turns through more than 0.5 rad."""
     from devigrasp.bench.episode import get_task, make_policy
     from devigrasp.grasps import grasps_for
