@@ -55,6 +55,8 @@ def test_a_run_of_another_episode_function_is_not_replayed(tmp_path):
     (tmp_path / "run.json").write_text(json.dumps(
         {"fixed": {"episode_fn": "devigrasp.bench.episode:run_episode_lean_contact"}}))
     assert lean_contact_of(tmp_path) is True
+    (tmp_path / "run.json").write_text(json.dumps({"fixed": {"episode_fn": "devigrasp.task:run_episode"}}))
+    assert lean_contact_of(tmp_path) is False  # an older folder's name of the default function
 
 
 def test_bad_output_paths_are_refused_before_anything_runs(recorded, capsys):

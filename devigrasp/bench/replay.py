@@ -12,17 +12,17 @@ ends by comparing its outcome with the record's.
 from __future__ import annotations
 
 import argparse
-import collections
 import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
-from .store import read_records
+from .spec import DEFAULT_EPISODE_FN, episode_fn_path
+from .store import RUN_FILE, read_records
 
 EPISODE_FNS = {
-    "devigrasp.bench.episode:run_episode": False,
+    DEFAULT_EPISODE_FN: False,
     "devigrasp.bench.episode:run_episode_lean_contact": True,
 }
 """The episode functions a replay reproduces, and whether each one's world has lean contact."""
@@ -39,18 +39,10 @@ class TraceRecorder:
         self._logged = 0
 
     def add(self, task, obs, policy=None) -> None:
-        import pybullet as pb
-
-        world = task.world
         T_ab = obs.arm_base_world
         obj = (np.linalg.inv(T_ab) @ obs.object_pose_world)[:3, 3]
         hand = (T_ab @ obs.ee_pose_arm_base)[:3, 3]
-        links = {v: k for k, v in world._handles.link_index.items()}
-        touching = collections.Counter()
-        force = 0.0
-        for c in pb.getContactPoints(world.table_id, world.robot_id, physicsClientId=world.client):
-            touching[links.get(c[4], "trunk")] += 1
-            force += c[9]
+        touching = task.world.table_contacts()
         cmd = task.controller.command
         log = list(getattr(policy, "log", []))
         new, self._logged = log[self._logged:], len(log)
@@ -64,7 +56,7 @@ class TraceRecorder:
             "hand_to_object": round(float(np.linalg.norm(hand - obs.object_pose_world[:3, 3])), 3),
             "holding": bool(obs.gripper_holding),
             "table_contacts": " ".join(sorted(touching)),
-            "table_force_n": round(force, 1),
+            "table_force_n": round(float(sum(touching.values())), 1),
             "log": " | ".join(new),
         })
 
@@ -96,10 +88,10 @@ def find_record(out: str | Path, key: str) -> dict:
 
 def lean_contact_of(out: str | Path) -> bool:
     """Whether the folder's episodes ran in a lean-contact world (its ``run.json``)."""
-    path = Path(out) / "run.json"
-    fn = "devigrasp.bench.episode:run_episode"
+    path = Path(out) / RUN_FILE
+    fn = DEFAULT_EPISODE_FN
     if path.exists():
-        fn = json.loads(path.read_text()).get("fixed", {}).get("episode_fn", fn)
+        fn = episode_fn_path(json.loads(path.read_text()).get("fixed", {}).get("episode_fn", fn))
     if fn not in EPISODE_FNS:
         raise ValueError(f"{out} was run with the episode function {fn!r}; a replay reproduces only "
                          + ", ".join(EPISODE_FNS))

@@ -344,6 +344,16 @@ class World:
         pts = pb.getClosestPoints(self.table_id, self.robot_id, 0.0, physicsClientId=self.client)
         return max([0.0] + [-float(p[8]) for p in pts])
 
+    def table_contacts(self) -> dict[str, float]:
+        """The robot links touching the table now, each with its summed normal force [N]
+        (the trunk is the robot's base link)."""
+        names = {i: n for n, i in self._handles.link_index.items()}
+        forces: dict[str, float] = {}
+        for c in pb.getContactPoints(self.table_id, self.robot_id, physicsClientId=self.client):
+            name = names.get(c[4], "trunk")
+            forces[name] = forces.get(name, 0.0) + float(c[9])
+        return forces
+
     def _standing_height(self, x: float, y: float, yaw: float) -> float:
         """Trunk z that puts the stand pose's feet on the highest terrain under them."""
         hips = np.array([[0.3455, -0.2], [0.3455, 0.2], [-0.3455, -0.2], [-0.3455, 0.2]])

@@ -275,7 +275,8 @@ class ClassicalGraspPolicy:
         self._table_turn = w if abs(w) >= TURNING else None
 
     def _ride_table(self, obs: StepObservation) -> float:
-        """[rad/s] the base's turn while the hand lifts from a turning table (0 otherwise).
+        """[rad/s] the base's turn while the hand lifts from a turning table (0 otherwise); on
+        the first call of a turning lift the lift path starts riding with the arm base.
 
         A turning table sweeps its faces into a robot that stands still, and a kinematic table
         shoves it over. Turning with the table at its rate leaves only the table's slide along
