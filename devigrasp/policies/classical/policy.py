@@ -58,15 +58,15 @@ from .config import CLASSICAL_ESTIMATORS, ESTIMATOR_OPTIONS, JAWS_SHUT, Classica
 from .geometry import pixels_to_world, pose, rpy_delta, wrap_half_turn, yaw_of
 from .lift import LiftPath
 from .motion import TargetMotion
+from .planning import GraspPlanner
+from .table_face import TableFace
+from .target import TargetTracker, box_model
 
 STEP_S = 0.16
 """[s] one high-level step (DESIGN §3)."""
 TURNING = 0.05
 """[rad/s] a moving table turning slower than this is taken to slide only (the gait's own
 turn deadband: a slower turn command leaves the robot standing)."""
-from .planning import GraspPlanner
-from .table_face import TableFace
-from .target import TargetTracker, box_model
 
 
 def _carried(T_world_object: np.ndarray) -> np.ndarray:
