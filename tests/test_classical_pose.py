@@ -11,7 +11,7 @@ import pytest
 
 from devigrasp.bench.episode import get_task
 from devigrasp.grasps import grasps_for
-from devigrasp.policies.classical import ClassicalConfig, ClassicalGraspPolicy, Phase
+from devigrasp.policies.classical import ClassicalGraspPolicy, Phase
 from devigrasp.policies.classical.geometry import equivalent_yaws
 from devigrasp.policies.classical.target import box_model
 from devigrasp.sim.objects import object_com
@@ -158,32 +158,3 @@ def test_the_approach_up_a_ramp_or_stairs_walks_at_the_commands_top_speed(terrai
     walked = float(np.linalg.norm(obs.arm_base_world[:2, 3] - start))
     assert walked > 1.4, f"the {terrain}'s table stands on the landing, beyond its edge: {walked:.2f} m"
     assert step + 1 <= walked / (0.9 * V_MAX * 0.16) + 8, (step + 1, walked)
-
-
-def test_an_estimator_stages_its_pre_grasp_only_when_the_episode_runs_short():
-    """thm holds the ready pose through the walk (a staged hand stands in the forward view's
-    line of sight), unless fewer than ``stage_steps_left`` steps are left: then its hand goes
-    ahead to the pre-grasp as the oracle's does, and the align starts next to it."""
-    from dataclasses import replace
-
-    def walk(max_steps: int):
-        task = get_task("flat", "none", "box_cube_050")
-        obs = task.reset(5, object_name="box_cube_050")
-        assert obs.max_steps == task.config.max_steps == 150
-        policy = ClassicalGraspPolicy("thm")
-        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
-        for _ in range(60):
-            obs = replace(obs, max_steps=max_steps)  # an episode this long
-            obs = task.step(policy.act(obs)).observation
-            if policy.phase != Phase.APPROACH:
-                break
-        assert policy.phase == Phase.ALIGN, policy.log
-        ready = policy._ready_pose(obs)[:3, 3]
-        hand = (obs.arm_base_world @ obs.ee_pose_arm_base)[:3, 3]
-        return float(np.linalg.norm(hand - ready)), policy.log
-
-    near_ready, log = walk(150)
-    assert near_ready < 0.03 and not any("steps left" in line for line in log), (near_ready, log)
-    staged, log = walk(ClassicalConfig().stage_steps_left)  # short from the first step
-    assert staged > 0.1, (staged, log)  # the pre-grasp stands 0.1-0.45 m from the ready pose
-    assert any("steps left: the hand goes ahead to the pre-grasp" in line for line in log), log

@@ -161,8 +161,6 @@ class StepObservation:
     object_model: object = field(repr=False, default=None)
     """The target's ``perception.ObjectModel`` (its mesh and symmetry): a known-object
     pipeline knows what it grasps, as it knows its grasp candidates."""
-    max_steps: int = 150
-    """The episode's step limit (``TaskConfig.max_steps``): a policy may plan to its deadline."""
 
 
 @dataclass
@@ -317,7 +315,7 @@ class GraspTask:
             object_pose_world=T_obj, object_name=spec.name, object_category=spec.category,
             table_height=float(self._table_top),
             table_front_x=float(self.world.table_pose()[0] - 0.5 * self.world.config.table_size[0]),
-            object_model=object_model(spec), max_steps=self.config.max_steps,
+            object_model=object_model(spec),
         )
 
     def step(self, action: np.ndarray) -> StepResult:

@@ -74,14 +74,10 @@ class ClassicalConfig:
     pregrasp_offset: float = 0.10
     """[m] back-off along the approach axis before the final advance."""
     stage_distance: float = 0.40
-    """[m] APPROACH, a still target, ``oracle`` (an estimator: ``stage_steps_left``): within
-    this of the standoff the hand moves to the pre-grasp of the candidate planned from where
-    the base will stop, held in the arm-base frame, so the pre-grasp starts a few centimetres
-    from its goal rather than 0.2–0.45 m (0: off)."""
-    stage_steps_left: int = 100
-    """An estimator stages its pre-grasp too once fewer steps than this are left in the episode
-    (the walk up a ramp or stairs): the unstaged grasp needs ~85 steps after the walk, the
-    staged one ~12 fewer."""
+    """[m] APPROACH, ``oracle``, a still target: within this of the standoff the hand moves to the
+    pre-grasp of the candidate planned from where the base will stop, held in the arm-base
+    frame, so the pre-grasp starts a few centimetres from its goal rather than 0.2–0.45 m
+    (0: off)."""
     stage_margin: float = 0.04
     """[m] the staged pre-grasp stands this much farther back along the approach axis."""
     stage_replan: int = 6

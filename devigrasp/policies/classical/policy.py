@@ -3,9 +3,9 @@ object's offline grasp candidates.
 
 Phases (``Phase``): ``approach`` (walk and turn until the arm base stands ``standoff`` in front
 of the target; the ``oracle``'s hand goes ahead to the pre-grasp it will plan there,
-``stage_distance``, an estimator's too once the episode runs short) → ``align`` (stop, let the
-base settle, re-plan) → ``pregrasp`` (move the end-effector to the chosen candidate backed off
-``pregrasp_offset`` along its approach axis, gripper open to the object's width plus a margin) → ``grasp`` (advance along the approach
+``stage_distance``) → ``align`` (stop, let the base settle, re-plan) → ``pregrasp`` (move the
+end-effector to the chosen candidate backed off ``pregrasp_offset`` along its approach axis,
+gripper open to the object's width plus a margin) → ``grasp`` (advance along the approach
 axis, close) → ``lift`` → ``hold``. A ``wait`` phase stops the base and the arm whenever the
 target estimate is invalid, so the policy never charges toward a stale goal; it resumes the
 interrupted phase when the estimate comes back. In the final reach (``pregrasp``, ``grasp``) a
@@ -165,7 +165,6 @@ class ClassicalGraspPolicy:
         self._staged = None
         self._staged_key = None
         self._stage_age = -1
-        self._staged_late = False
         self.drops = 0
         self.object_world = None
         self._aim = None
@@ -333,30 +332,23 @@ class ClassicalGraspPolicy:
         T = _carried(self.object_world)
         self._plan = (p[0], T @ rel_grasp, T @ rel_pre, *p[3:])
 
-    def _stages(self, obs: StepObservation) -> bool:
-        """The oracle stages its pre-grasp (``stage_distance`` > 0). An estimator keeps the ready
-        pose until fewer than ``stage_steps_left`` steps of the episode are left: a staged hand
-        stands in the forward view's line of sight to the target, which costs the estimate some
-        accuracy, but the steps it saves decide an episode that runs near its limit."""
-        cfg = self.cfg
-        return cfg.stage_distance > 0 and (self.estimator is None
-                                           or obs.max_steps - obs.step < cfg.stage_steps_left)
+    @property
+    def _stages(self) -> bool:
+        """The oracle stages its pre-grasp (``stage_distance`` > 0); an estimator keeps the ready
+        pose: a staged hand stands in the forward view's line of sight to the target."""
+        return self.estimator is None and self.cfg.stage_distance > 0
 
     def _staged_pregrasp(self, obs: StepObservation, err: float, bearing: float):
-        """APPROACH, while ``_stages``: the world pose of the pre-grasp planned from where the
-        base will stop (``err`` on, turned by ``bearing``), carried along in the arm-base
-        frame; None beyond ``stage_distance``, for a moving target or with nothing in reach.
-        ALIGN keeps that candidate while it reaches from the settled base, and the pre-grasp
-        starts next to it."""
+        """APPROACH, ``oracle``: the world pose of the pre-grasp planned from where the base will
+        stop (``err`` on, turned by ``bearing``), carried along in the arm-base frame; None
+        beyond ``stage_distance``, for a moving target or with nothing in reach. ALIGN keeps
+        that candidate while it reaches from the settled base, and the pre-grasp starts next
+        to it."""
         cfg = self.cfg
-        if (not self._stages(obs) or self.motion.moving or self.object_world is None
+        if (not self._stages or self.motion.moving or self.object_world is None
                 or err > cfg.stage_distance):
             self._staged, self._staged_key, self._stage_age = None, None, -1
             return None
-        if self.estimator is not None and not self._staged_late:
-            self._staged_late = True
-            self.log.append(f"{obs.step}: {obs.max_steps - obs.step} steps left: the hand goes ahead "
-                            f"to the pre-grasp")
         if self._stage_age < 0 or self._stage_age >= cfg.stage_replan:
             T_stop = obs.arm_base_world @ _planar(max(0.0, err), bearing)
             plan = self.planner.plan(replace(self._from_ready(obs), arm_base_world=T_stop), self.object_world)
@@ -374,10 +366,10 @@ class ClassicalGraspPolicy:
 
     def _from_ready(self, obs: StepObservation) -> StepObservation:
         """``obs`` with the hand and its goal at the fixed ready pose, for the plans of the
-        staged pre-grasp and of the align after it on a still target: the candidate is chosen
+        oracle's staged pre-grasp and of its align on a still target: the candidate is chosen
         as from the ready pose, not for being nearest a hand that went ahead to an earlier
         plan's. A moving target is planned from the hand where it is (time counts there)."""
-        if not self._stages(obs) or self.motion.moving_seen:
+        if not self._stages or self.motion.moving_seen:
             return obs
         cfg = self.cfg
         return replace(obs, ee_pose_arm_base=pose(cfg.ready_position, cfg.ready_rpy),
