@@ -160,20 +160,38 @@ def run_task_episode(task: GraspTask, policy, seed: int, object_name: str | None
                           table_overlap_m=None if task.world.table_path is None else round(task.table_overlap_m, 4))
 
 
+class _Recorders:
+    """Feeds the episode loop's recorder hook to several recorders."""
+
+    def __init__(self, *recorders):
+        self.recorders = [r for r in recorders if r is not None]
+
+    def add(self, task, obs, policy=None) -> None:
+        for r in self.recorders:
+            r.add(task, obs, policy)
+
+
+def play_spec(spec, lean_contact: bool = False, trace=None) -> EpisodeOutcome:
+    """Run the episode an ``EpisodeSpec`` names, with its video when it asks for one; ``trace``:
+    another recorder fed every step (``bench.replay``)."""
+    task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps,
+                    motion=getattr(spec, "motion", "static"), lean_contact=lean_contact)
+    policy = make_policy(spec.policy, spec.checkpoint)
+    video = VideoRecorder(spec.video_path) if spec.video_path else None
+    recorder = _Recorders(video, trace) if trace is not None else video
+    try:
+        return run_task_episode(task, policy, spec.episode_seed, object_name=spec.object,
+                                max_steps=spec.max_steps, recorder=recorder)
+    finally:
+        if video is not None:
+            video.close()
+
+
 def run_episode(spec, lean_contact: bool = False):
     """The bench's episode function: ``EpisodeSpec`` → ``EpisodeResult``."""
     from .spec import EpisodeResult
 
-    task = get_task(spec.terrain, spec.level, spec.object, spec.max_steps,
-                    motion=getattr(spec, "motion", "static"), lean_contact=lean_contact)
-    policy = make_policy(spec.policy, spec.checkpoint)
-    recorder = VideoRecorder(spec.video_path) if spec.video_path else None
-    try:
-        out = run_task_episode(task, policy, spec.episode_seed, object_name=spec.object,
-                               max_steps=spec.max_steps, recorder=recorder)
-    finally:
-        if recorder is not None:
-            recorder.close()
+    out = play_spec(spec, lean_contact)
     return EpisodeResult(
         success=out.success, steps=out.steps, failure_reason=out.failure_reason, actions=out.actions,
         object=out.object, category=out.category, wall_time_s=out.timings["total_s"], timings=out.timings,

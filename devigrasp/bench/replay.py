@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from .spec import DEFAULT_EPISODE_FN, episode_fn_path
+from .spec import DEFAULT_EPISODE_FN, EpisodeSpec, episode_fn_path
 from .store import RUN_FILE, read_records
 
 EPISODE_FNS = {
@@ -61,17 +62,6 @@ class TraceRecorder:
         })
 
 
-class _Both:
-    """Feeds the episode loop's recorder hook to several recorders."""
-
-    def __init__(self, *recorders):
-        self.recorders = [r for r in recorders if r is not None]
-
-    def add(self, task, obs, policy=None) -> None:
-        for r in self.recorders:
-            r.add(task, obs, policy)
-
-
 def find_record(out: str | Path, key: str) -> dict:
     """The record of ``key`` in the results folder ``out``; a ``ValueError`` that names keys it
     does hold when it is not there."""
@@ -100,21 +90,15 @@ def lean_contact_of(out: str | Path) -> bool:
 
 def replay(out: str | Path, key: str, video: str | Path | None = None):
     """Run the episode ``key`` of the results folder ``out`` again; (record, outcome, trace rows)."""
-    from .episode import VideoRecorder, get_task, make_policy, run_task_episode
+    from .episode import play_spec
 
     record = find_record(out, key)
     lean = lean_contact_of(out)
-    task = get_task(record["terrain"], record["level"], record["object"], record["max_steps"],
-                    motion=record.get("motion", "static"), lean_contact=lean)
-    policy = make_policy(record["policy"], record.get("checkpoint"))
+    fields = {f.name for f in dataclasses.fields(EpisodeSpec)} - {"video_path"}
+    spec = EpisodeSpec(**{k: record[k] for k in fields if k in record},
+                       video_path=None if video is None else str(video))
     trace = TraceRecorder()
-    recorder = VideoRecorder(video) if video else None
-    try:
-        outcome = run_task_episode(task, policy, record["episode_seed"], object_name=record["object"],
-                                   max_steps=record["max_steps"], recorder=_Both(trace, recorder))
-    finally:
-        if recorder is not None:
-            recorder.close()
+    outcome = play_spec(spec, lean_contact=lean, trace=trace)
     return record, outcome, trace.rows
 
 
