@@ -158,3 +158,39 @@ def test_the_approach_up_a_ramp_or_stairs_walks_at_the_commands_top_speed(terrai
     walked = float(np.linalg.norm(obs.arm_base_world[:2, 3] - start))
     assert walked > 1.4, f"the {terrain}'s table stands on the landing, beyond its edge: {walked:.2f} m"
     assert step + 1 <= walked / (0.9 * V_MAX * 0.16) + 8, (step + 1, walked)
+
+
+def _blind(obs):
+    """``obs`` with the target's mask empty in every view: a target not seen yet."""
+    from dataclasses import replace
+
+    return replace(obs, views={k: replace(f, mask=np.zeros_like(f.mask)) for k, f in obs.views.items()})
+
+
+def test_a_target_never_seen_is_searched_for_at_the_approach_s_speed_or_backed_off_from():
+    """Never seen, the target first stands still for a few steps (a mask dropped at the start
+    comes back); then, with nothing table-high near in the forward view (beyond a ramp), the
+    base walks ahead at the command's top speed, the approach's own, and with a high table
+    close in front it backs off to bring the object into view."""
+    from dataclasses import replace
+
+    from controllers.command import V_MAX
+    from devigrasp.task.grasp_task import ACTION_SCALE
+
+    def walk(task, seed):
+        obs = _blind(task.reset(seed, object_name="box_cube_050"))
+        policy = ClassicalGraspPolicy("thm")
+        policy.reset(obs, grasps_for(task.object_spec), task.object_spec.size, com=object_com(task.object_spec))
+        v = [float(policy.act(obs)[7] * ACTION_SCALE[7]) for _ in range(8)]
+        assert policy.phase == Phase.WAIT and policy.object_world is None
+        return v
+
+    assert walk(get_task("slope", "none", "box_cube_050"), 5) == [0.0] * 5 + [pytest.approx(V_MAX)] * 3
+    task = get_task("flat", "none", "box_cube_050")
+    flat = task.world.config
+    try:
+        task.world.config = replace(flat, table_distance=1.1, table_base_height=0.6, table_raise=0.0)
+        v = walk(task, 5)
+    finally:
+        task.world.config = flat
+    assert v[:5] == [0.0] * 5 and all(x < 0 for x in v[5:])

@@ -9,6 +9,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from controllers.command import V_MAX
+
 from ...grasps.profiles import PLAN_WEIGHTS
 
 CLASSICAL_ESTIMATORS = ("oracle", "raw", "ema", "kalman", "thm", "tma")
@@ -100,8 +102,10 @@ class ClassicalConfig:
     higher than 15 cm under the arm base, the base walks ahead to look (a far target, beyond
     a ramp or stairs, is too small to segment); otherwise it backs off (a high table's object
     above the view)."""
-    search_speed: float = 0.15
-    """[m/s] the walk ahead of ``search_clear_range``."""
+    search_speed: float = V_MAX
+    """[m/s] the walk ahead of ``search_clear_range``: the command's top speed, the approach's
+    own (a far target first shows a pixel or two at ~2 m, so the walk to it is most of the
+    search)."""
     converge_window: int = 5
     converge_std: float = 0.006
     """[m] ALIGN waits (standing) until the object estimate's std over the last
